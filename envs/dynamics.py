@@ -1,0 +1,96 @@
+"""How a command becomes motion: holonomic velocity or differential drive (unicycle).
+
+A dynamics model turns a physical command per robot into the velocity of the robot's kinematic
+control body, which drags the robot through force-bounded joints (see ``world.py``). Commands
+beyond a robot's limits are clipped, as documented on each model.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import ClassVar
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Holonomic:
+    """Command ``(vx, vy)``: velocity in the world frame, m/s. Rotation is locked.
+
+    A command faster than the robot's ``max_speed`` is scaled down to ``max_speed`` (direction
+    kept).
+    """
+
+    name: ClassVar[str] = "holonomic"
+    locks_rotation: ClassVar[bool] = True
+    steers_per_substep: ClassVar[bool] = False
+
+    def command_bounds(self, max_speeds: np.ndarray, max_turn_rates: np.ndarray) -> np.ndarray:
+        """(n, 2) per-component magnitude of a full-scale command (action 1.0)."""
+        return np.column_stack([max_speeds, max_speeds])
+
+    def clip(
+        self, commands: np.ndarray, max_speeds: np.ndarray, max_turn_rates: np.ndarray
+    ) -> np.ndarray:
+        """Commands limited to the robots' speed: (n, 2) world-frame m/s."""
+        speed = np.linalg.norm(commands, axis=1)
+        scale = np.where(speed > max_speeds, max_speeds / np.maximum(speed, 1e-12), 1.0)
+        return commands * scale[:, None]
+
+    def control_velocities(
+        self, commands: np.ndarray, headings: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Control-body linear (n, 2) world m/s and angular (n,) rad/s velocities."""
+        return commands, np.zeros(len(commands))
+
+
+@dataclass(frozen=True)
+class Unicycle:
+    """Command ``(v, omega)``: forward speed along the heading, m/s, and turn rate, rad/s.
+
+    ``v`` is clipped to ``[-max_speed, max_speed]`` and ``omega`` to ``[-max_turn_rate,
+    max_turn_rate]``. The drive direction follows the body's heading at every physics substep, so
+    the robot does not slip sideways (the joint force that holds it is bounded, like tyre
+    friction; a collision can still shove it).
+    """
+
+    name: ClassVar[str] = "unicycle"
+    locks_rotation: ClassVar[bool] = False
+    steers_per_substep: ClassVar[bool] = True
+
+    def command_bounds(self, max_speeds: np.ndarray, max_turn_rates: np.ndarray) -> np.ndarray:
+        """(n, 2) magnitude of a full-scale command (action 1.0): (max_speed, max_turn_rate)."""
+        return np.column_stack([max_speeds, max_turn_rates])
+
+    def clip(
+        self, commands: np.ndarray, max_speeds: np.ndarray, max_turn_rates: np.ndarray
+    ) -> np.ndarray:
+        """Commands limited to the robots' speed and turn rate: (n, 2) (m/s, rad/s)."""
+        return np.column_stack(
+            [
+                np.clip(commands[:, 0], -max_speeds, max_speeds),
+                np.clip(commands[:, 1], -max_turn_rates, max_turn_rates),
+            ]
+        )
+
+    def control_velocities(
+        self, commands: np.ndarray, headings: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Control-body linear (n, 2) world m/s and angular (n,) rad/s velocities."""
+        forward = np.column_stack([np.cos(headings), np.sin(headings)])
+        return commands[:, :1] * forward, commands[:, 1].copy()
+
+
+DYNAMICS = {"holonomic": Holonomic, "unicycle": Unicycle}
+"""Dynamics models by name."""
+
+Dynamics = Holonomic | Unicycle
+
+
+def make_dynamics(name: str | Dynamics) -> Dynamics:
+    """A dynamics model from its name (``holonomic`` or ``unicycle``) or an instance."""
+    if isinstance(name, Holonomic | Unicycle):
+        return name
+    if name not in DYNAMICS:
+        raise ValueError(f"dynamics: expected one of {sorted(DYNAMICS)}, got {name!r}")
+    return DYNAMICS[name]()

@@ -1,0 +1,338 @@
+"""The pymunk world: bodies, shapes, stepping and contacts. No rewards, no drawing.
+
+Robots are dynamic boxes of their real size, dragged by a kinematic control body through a
+pivot joint (and, for unicycles, a gear joint) with bounded force, as in pymunk's top-down
+examples: the robot follows its command in free space and is stopped by contacts instead of
+being pushed into them. Static obstacles and walls are static shapes; moving obstacles are
+kinematic bodies placed exactly on their script at every substep. Build a new world on every
+reset: a reused pymunk space keeps cached contact impulses and is not reproducible.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import pymunk
+import pymunk.autogeometry
+from panelnav.envs.dynamics import Dynamics, make_dynamics
+from panelnav.envs.geometry import box, signed_area
+from panelnav.envs.scenario import Scenario
+from panelnav.envs.snapshot import WorldSnapshot, rectangle_corners
+
+ROBOT, STATIC, MOVING, WALL = 1, 2, 3, 4
+"""Collision types of the four kinds of shape."""
+
+CONTACT_KINDS = {ROBOT: "robot", STATIC: "static", MOVING: "moving", WALL: "wall"}
+"""Contact kind names by collision type: a contact ``(robot i, kind, index)``."""
+
+WALL_THICKNESS_M = 0.5
+"""Walls are boxes this thick just outside the arena, metres."""
+
+ROBOT_MASS_KG = 1.0
+"""Mass of every robot, kg."""
+
+MAX_ACCELERATION = 20.0
+"""Force bound of the drive joint divided by the robot's mass, m/s²."""
+
+MAX_ANGULAR_ACCELERATION = 200.0
+"""Torque bound of the steering joint divided by the robot's moment of inertia, rad/s²."""
+
+COLLISION_SLOP_M = 0.001
+"""Allowed penetration before pymunk pushes shapes apart, metres (pymunk's default is 0.1)."""
+
+
+@dataclass(frozen=True)
+class Contact:
+    """Robot ``robot`` touched ``kind`` number ``other`` (a robot index for ``robot`` contacts,
+    where ``robot < other``; the scenario's obstacle index for ``static`` and ``moving``;
+    0-3 for walls: bottom, right, top, left)."""
+
+    robot: int
+    kind: str
+    other: int
+
+
+def _record_contact(arbiter: pymunk.Arbiter, space: pymunk.Space, data: dict) -> None:
+    """pymunk pre-solve callback: note the touching pair and its penetration depth."""
+    a, b = arbiter.shapes
+    kind_a, index_a = a.panelnav_tag
+    kind_b, index_b = b.panelnav_tag
+    if kind_a != ROBOT:
+        (kind_a, index_a), (kind_b, index_b) = (kind_b, index_b), (kind_a, index_a)
+    if kind_b == ROBOT and index_b < index_a:
+        index_a, index_b = index_b, index_a
+    data["touching"].add((index_a, kind_b, index_b))
+    for point in arbiter.contact_point_set.points:
+        if -point.distance > data["max_penetration"]:
+            data["max_penetration"] = -point.distance
+
+
+def _is_convex(polygon: np.ndarray) -> bool:
+    edges = np.roll(polygon, -1, axis=0) - polygon
+    cross = edges[:, 0] * np.roll(edges[:, 1], -1) - edges[:, 1] * np.roll(edges[:, 0], -1)
+    return bool(np.all(cross >= -1e-12))
+
+
+def convex_parts(polygon: np.ndarray) -> list[np.ndarray]:
+    """Split a simple CCW polygon into convex pieces for the physics (pymunk's decomposition)."""
+    if _is_convex(polygon):
+        return [polygon]
+    closed = [tuple(p) for p in polygon] + [tuple(polygon[0])]
+    parts = pymunk.autogeometry.convex_decomposition(closed, 0.0)
+    pieces = []
+    for part in parts:
+        piece = np.array([(p.x, p.y) for p in part[:-1]])
+        if abs(signed_area(piece)) > 1e-12:
+            pieces.append(piece)
+    return pieces
+
+
+class World:
+    """A pymunk simulation of one scenario under one dynamics model.
+
+    Args:
+        scenario: the task; the world is built at its t = 0 state.
+        dynamics: ``"holonomic"``, ``"unicycle"`` or a dynamics instance.
+    """
+
+    def __init__(self, scenario: Scenario, dynamics: str | Dynamics = "holonomic") -> None:
+        self.scenario = scenario
+        self.dynamics = make_dynamics(dynamics)
+        n = scenario.n_robots
+        self.time_s = 0.0
+        self.steps = 0
+        self.active = np.ones(n, dtype=bool)
+        self.arrived = np.zeros(n, dtype=bool)
+        self.sizes = np.array([[r.length, r.width] for r in scenario.robots])
+        self.goals = np.array([r.goal for r in scenario.robots], dtype=float)
+        self.max_speeds = np.array([r.max_speed for r in scenario.robots])
+        self.max_turn_rates = np.array([r.max_turn_rate for r in scenario.robots])
+        self._commands = np.zeros((n, 2))
+        self._contact_data: dict = {"touching": set(), "max_penetration": 0.0}
+        self._previous_touching: set = set()
+        self.space = self._build_space()
+        self.static_polygons = tuple(np.asarray(p, dtype=float) for p in scenario.static_obstacles)
+        self.wall_polygons = self._wall_polygons() if scenario.arena.walled else ()
+
+    # -- construction -------------------------------------------------------------------------
+
+    def _wall_polygons(self) -> tuple[np.ndarray, ...]:
+        x0, y0, x1, y1 = self.scenario.arena.bounds
+        t = WALL_THICKNESS_M
+        return (
+            box(x0 - t, y0 - t, x1 + t, y0),
+            box(x1, y0 - t, x1 + t, y1 + t),
+            box(x0 - t, y1, x1 + t, y1 + t),
+            box(x0 - t, y0 - t, x0, y1 + t),
+        )
+
+    def _build_space(self) -> pymunk.Space:
+        scenario = self.scenario
+        space = pymunk.Space()
+        space.collision_slop = COLLISION_SLOP_M
+        space.iterations = 20
+        for kind in (ROBOT, STATIC, MOVING, WALL):
+            space.on_collision(ROBOT, kind, pre_solve=_record_contact, data=self._contact_data)
+
+        for index, polygon in enumerate(scenario.static_obstacles):
+            for piece in convex_parts(np.asarray(polygon, dtype=float)):
+                self._add_shape(space, space.static_body, piece, STATIC, index)
+        if scenario.arena.walled:
+            for index, polygon in enumerate(self._wall_polygons()):
+                self._add_shape(space, space.static_body, polygon, WALL, index)
+
+        self.moving_bodies: list[pymunk.Body] = []
+        for index, mover in enumerate(scenario.moving_obstacles):
+            body = pymunk.Body(body_type=pymunk.Body.KINEMATIC)
+            body.position = tuple(mover.motion.position(0.0))
+            space.add(body)
+            for piece in convex_parts(np.asarray(mover.shape, dtype=float)):
+                self._add_shape(space, body, piece, MOVING, index)
+            self.moving_bodies.append(body)
+
+        self.robot_bodies: list[pymunk.Body] = []
+        self.control_bodies: list[pymunk.Body] = []
+        for index, robot in enumerate(scenario.robots):
+            size = (robot.length, robot.width)
+            if self.dynamics.locks_rotation:
+                moment = math.inf
+            else:
+                moment = pymunk.moment_for_box(ROBOT_MASS_KG, size)
+            body = pymunk.Body(ROBOT_MASS_KG, moment)
+            body.position = robot.start
+            body.angle = robot.heading
+            shape = pymunk.Poly.create_box(body, size, radius=0.0)
+            shape.collision_type = ROBOT
+            shape.friction = 0.2
+            shape.elasticity = 0.0
+            shape.panelnav_tag = (ROBOT, index)
+            control = pymunk.Body(body_type=pymunk.Body.KINEMATIC)
+            control.position = robot.start
+            control.angle = robot.heading
+            pivot = pymunk.PivotJoint(control, body, (0.0, 0.0), (0.0, 0.0))
+            pivot.max_bias = 0.0  # velocity constraint only: no positional spring
+            pivot.max_force = ROBOT_MASS_KG * MAX_ACCELERATION
+            space.add(body, shape, control, pivot)
+            if not self.dynamics.locks_rotation:
+                gear = pymunk.GearJoint(control, body, 0.0, 1.0)
+                gear.error_bias = 0.0
+                gear.max_bias = 2.0 * robot.max_turn_rate
+                gear.max_force = moment * MAX_ANGULAR_ACCELERATION
+                space.add(gear)
+            self.robot_bodies.append(body)
+            self.control_bodies.append(control)
+        return space
+
+    @staticmethod
+    def _add_shape(
+        space: pymunk.Space, body: pymunk.Body, polygon: np.ndarray, kind: int, index: int
+    ) -> None:
+        shape = pymunk.Poly(body, [tuple(p) for p in polygon], radius=0.0)
+        shape.collision_type = kind
+        shape.friction = 0.2
+        shape.elasticity = 0.0
+        shape.panelnav_tag = (kind, index)
+        space.add(shape)
+
+    # -- stepping ----------------------------------------------------------------------------
+
+    def set_commands(self, commands: np.ndarray) -> None:
+        """Set every robot's physical command, (n, 2), in the dynamics model's units.
+
+        Commands beyond a robot's limits are clipped (see the dynamics model). Robots that are
+        not active are held still whatever their command.
+        """
+        commands = np.asarray(commands, dtype=float)
+        if commands.shape != self._commands.shape:
+            raise ValueError(
+                f"commands: expected shape {self._commands.shape}, got {commands.shape}"
+            )
+        if not np.all(np.isfinite(commands)):
+            raise ValueError(f"commands: must be finite, got {commands.tolist()}")
+        clipped = self.dynamics.clip(commands, self.max_speeds, self.max_turn_rates)
+        clipped[~self.active] = 0.0
+        self._commands = clipped
+        if not self.dynamics.steers_per_substep:
+            self._apply_commands()
+
+    def _apply_commands(self) -> None:
+        headings = np.fromiter((b.angle for b in self.robot_bodies), float, len(self.robot_bodies))
+        if self.dynamics.steers_per_substep:
+            # Aim along the heading the body will have at the end of the substep, so that the
+            # velocity it reaches carries no sideways component at that instant.
+            headings = headings + self._commands[:, 1] * self.scenario.physics_dt
+        linear, angular = self.dynamics.control_velocities(self._commands, headings)
+        for control, v, w in zip(
+            self.control_bodies, linear.tolist(), angular.tolist(), strict=True
+        ):
+            control.velocity = v
+            control.angular_velocity = w
+
+    def step(self, n_substeps: int | None = None) -> list[Contact]:
+        """Advance one control period (``scenario.substeps`` physics steps by default).
+
+        Returns the contacts that held at any substep of this period, each touching pair once.
+        """
+        dt = self.scenario.physics_dt
+        substeps = self.scenario.substeps if n_substeps is None else n_substeps
+        data = self._contact_data
+        data["touching"] = set()
+        movers = self.scenario.moving_obstacles
+        for k in range(substeps):
+            if self.dynamics.steers_per_substep:
+                self._apply_commands()
+            t_next = (self.steps * self.scenario.substeps + k + 1) * dt
+            for body, mover in zip(self.moving_bodies, movers, strict=True):
+                target = mover.motion.position(t_next)
+                body.velocity = tuple((target - np.asarray(body.position)) / dt)
+            self.space.step(dt)
+            for body, mover in zip(self.moving_bodies, movers, strict=True):
+                body.position = tuple(mover.motion.position(t_next))
+        self.steps += 1
+        self.time_s = self.steps * self.scenario.control_dt
+        touching = sorted(data["touching"])
+        contacts = [Contact(robot=a, kind=CONTACT_KINDS[k], other=b) for a, k, b in touching]
+        self.new_contacts = [
+            c
+            for c, key in zip(contacts, touching, strict=True)
+            if key not in self._previous_touching
+        ]
+        self._previous_touching = set(touching)
+        return contacts
+
+    @property
+    def max_penetration_m(self) -> float:
+        """Deepest penetration of any contact since the world was built, metres."""
+        return float(self._contact_data["max_penetration"])
+
+    def deactivate(self, robot: int, arrived: bool) -> None:
+        """Stop driving ``robot``; it stays in the world as an obstacle (parked if ``arrived``)."""
+        self.active[robot] = False
+        self.arrived[robot] = arrived
+        self._commands[robot] = 0.0
+        control = self.control_bodies[robot]
+        control.velocity = (0.0, 0.0)
+        control.angular_velocity = 0.0
+
+    # -- reading ------------------------------------------------------------------------------
+
+    def robot_state(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Positions (n, 2), headings (n,), velocities (n, 2), angular velocities (n,)."""
+        bodies = self.robot_bodies
+        n = len(bodies)
+        flat = np.fromiter(
+            (c for b in bodies for c in (*b.position, b.angle, *b.velocity, b.angular_velocity)),
+            float,
+            6 * n,
+        ).reshape(n, 6)
+        return flat[:, 0:2], flat[:, 2], flat[:, 3:5], flat[:, 5]
+
+    def moving_state(self) -> tuple[tuple[np.ndarray, ...], np.ndarray]:
+        """Moving obstacles' current polygons and velocities (m, 2), world frame."""
+        movers = self.scenario.moving_obstacles
+        polygons = tuple(m.polygon(self.time_s) for m in movers)
+        dt = self.scenario.physics_dt
+        velocities = np.array(
+            [
+                (m.motion.position(self.time_s + dt) - m.motion.position(self.time_s)) / dt
+                for m in movers
+            ]
+        ).reshape(-1, 2)
+        return polygons, velocities
+
+    def snapshot(self) -> WorldSnapshot:
+        """A read-only copy of the whole world state (see :class:`WorldSnapshot`)."""
+        positions, headings, velocities, angular = self.robot_state()
+        moving_polygons, moving_velocities = self.moving_state()
+        arrays = {
+            "positions": positions.copy(),
+            "headings": headings.copy(),
+            "velocities": velocities.copy(),
+            "angular_velocities": angular.copy(),
+            "sizes": self.sizes.copy(),
+            "goals": self.goals.copy(),
+            "max_speeds": self.max_speeds.copy(),
+            "max_turn_rates": self.max_turn_rates.copy(),
+            "active": self.active.copy(),
+            "arrived": self.arrived.copy(),
+            "robot_polygons": rectangle_corners(positions, headings, self.sizes),
+            "moving_velocities": moving_velocities,
+        }
+        for value in arrays.values():
+            value.setflags(write=False)
+        for polygon in (*self.static_polygons, *moving_polygons, *self.wall_polygons):
+            polygon.setflags(write=False)
+        return WorldSnapshot(
+            time_s=self.time_s,
+            control_dt_s=self.scenario.control_dt,
+            agent_ids=tuple(f"robot_{i}" for i in range(self.scenario.n_robots)),
+            static_polygons=self.static_polygons,
+            moving_polygons=moving_polygons,
+            wall_polygons=self.wall_polygons,
+            arena=self.scenario.arena.bounds,
+            walled=self.scenario.arena.walled,
+            goal_tolerance_m=self.scenario.goal_tolerance,
+            **arrays,
+        )

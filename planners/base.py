@@ -1,0 +1,39 @@
+"""The interface every scripted planner implements: world snapshot in, velocities out.
+
+A planner reads the same world snapshot a ground station would (robot poses, goals, obstacle
+polygons; see ``panelnav.envs.snapshot.WorldSnapshot``, duck-typed here) and returns one desired
+velocity per robot in the world frame. Policies (``panelnav.planners.policy``) turn these into
+env actions.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class PlanResult:
+    """One control cycle's plan.
+
+    ``velocities`` is (n, 2), world frame, m/s, one row per robot in snapshot order; rows of
+    robots that are not active are zero. ``diagnostics`` maps a name to an (n,) array of
+    per-robot values (planner specific, e.g. ``a_max`` for the panel method).
+    """
+
+    velocities: np.ndarray
+    diagnostics: Mapping[str, np.ndarray] = field(default_factory=dict)
+
+
+@runtime_checkable
+class Planner(Protocol):
+    """A scripted multi-robot planner."""
+
+    def reset(self, rng: np.random.Generator) -> None:
+        """Start a new episode; ``rng`` is the only randomness the planner may use."""
+
+    def plan(self, snapshot: Any) -> PlanResult:
+        """Plan one control cycle from a world snapshot."""
