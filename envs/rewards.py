@@ -1,0 +1,95 @@
+"""Reward terms. Each term is computed here, once, and reported separately in ``infos``.
+
+The reward of a robot for one step is the sum of its terms:
+
+- ``progress``: ``weights.progress`` x (distance to goal before the step - after), per metre;
+- ``arrival``: ``weights.arrival`` on the step the robot arrives;
+- ``collision_robot`` / ``collision_static`` / ``collision_moving`` / ``collision_wall``: the
+  kind's weight on every step the robot is in contact with a body of that kind (at any physics
+  substep of the step);
+- ``time``: ``weights.time_per_s`` x control period, every step the robot is active.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+
+import numpy as np
+
+TERMS = (
+    "progress",
+    "arrival",
+    "collision_robot",
+    "collision_static",
+    "collision_moving",
+    "collision_wall",
+    "time",
+)
+"""Names of the reward terms, in the order they are reported."""
+
+CONTACT_KINDS = ("robot", "static", "moving", "wall")
+"""Contact kinds, matching :data:`panelnav.envs.world.CONTACT_KINDS`."""
+
+
+@dataclass(frozen=True)
+class RewardWeights:
+    """Weights of the reward terms (see the module docstring)."""
+
+    progress: float = 1.0
+    """Reward per metre of progress towards the goal (negative when moving away)."""
+    arrival: float = 10.0
+    """Bonus on arrival."""
+    collision_robot: float = -1.0
+    """Per step in contact with another robot."""
+    collision_static: float = -1.0
+    """Per step in contact with a static obstacle."""
+    collision_moving: float = -1.0
+    """Per step in contact with a moving obstacle."""
+    collision_wall: float = -1.0
+    """Per step in contact with an arena wall."""
+    time_per_s: float = -0.1
+    """Per second while active (so -0.01 per step at a 0.1 s control period)."""
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, bool) or not isinstance(value, int | float):
+                raise ValueError(f"reward_weights.{f.name}: expected a number, got {value!r}")
+            if not math.isfinite(value):
+                raise ValueError(f"reward_weights.{f.name}: must be finite, got {value!r}")
+
+
+def reward_terms(
+    weights: RewardWeights,
+    distance_before: np.ndarray,
+    distance_after: np.ndarray,
+    arrived_now: np.ndarray,
+    in_contact: dict[str, np.ndarray],
+    active: np.ndarray,
+    control_dt_s: float,
+) -> dict[str, np.ndarray]:
+    """Every term for every robot for one step.
+
+    Args:
+        weights: the term weights.
+        distance_before: (n,) distance to goal at the start of the step, metres.
+        distance_after: (n,) distance to goal at the end of the step, metres.
+        arrived_now: (n,) bool, robots that arrived during this step.
+        in_contact: contact kind -> (n,) bool, robots touching that kind during the step.
+        active: (n,) bool, robots that were active during the step; others get 0 everywhere.
+        control_dt_s: the step's duration, seconds.
+
+    Returns:
+        term name -> (n,) float array.
+    """
+    mask = active.astype(float)
+    terms = {
+        "progress": weights.progress * (distance_before - distance_after) * mask,
+        "arrival": weights.arrival * (arrived_now & active).astype(float),
+    }
+    for kind in CONTACT_KINDS:
+        weight = getattr(weights, f"collision_{kind}")
+        terms[f"collision_{kind}"] = weight * (in_contact[kind] & active).astype(float) + 0.0
+    terms["time"] = weights.time_per_s * control_dt_s * mask
+    return terms
