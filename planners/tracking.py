@@ -1,0 +1,132 @@
+"""Trajectory tracking for differential-drive (unicycle) robots.
+
+A planner gives each robot a desired world-frame velocity. A unicycle cannot follow it directly,
+so the velocity is integrated into a reference trajectory (the desired position
+``P(t + dt) = P(t) + v dt`` of the paper, §4) and tracked with the Kanayama controller:
+
+    Y. Kanayama, Y. Kimura, F. Miyazaki, T. Noguchi, "A stable tracking control method for an
+    autonomous mobile robot", ICRA 1990.
+
+With the tracking error ``(e_x, e_y, e_θ)`` expressed in the robot frame and the reference
+speed and turn rate ``(v_r, ω_r)``:
+
+    v = v_r cos e_θ + k_x e_x
+    ω = ω_r + v_r (k_y e_y + k_θ sin e_θ)
+
+which is asymptotically stable for positive gains and ``v_r > 0`` (Lyapunov). When the
+reference stops (``v_r = 0``) the robot turns on the spot towards the next planned direction.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+
+def wrap_angle(angle: np.ndarray) -> np.ndarray:
+    """Angles wrapped to [-π, π), radians."""
+    return (np.asarray(angle) + np.pi) % (2.0 * np.pi) - np.pi
+
+
+@dataclass(frozen=True)
+class TrackerConfig:
+    """Gains and limits of the Kanayama tracker."""
+
+    k_x: float = 2.0
+    """Along-track gain, 1/s."""
+    k_y: float = 60.0
+    """Cross-track gain, 1/m²."""
+    k_theta: float = 6.0
+    """Heading gain, 1/m."""
+    turn_in_place_gain: float = 3.0
+    """Turn-rate gain towards the planned direction while the reference is (nearly) still, 1/s."""
+    resync_distance: float = 0.15
+    """A reference farther than this from the robot is moved back onto it, metres."""
+    min_speed_fraction: float = 0.05
+    """Planned speeds below this fraction of the robot's limit count as stopped."""
+
+    def __post_init__(self) -> None:
+        for name in ("k_x", "k_y", "k_theta", "turn_in_place_gain", "resync_distance"):
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+                raise ValueError(f"{name}: expected a finite number > 0, got {value!r}")
+        if not 0.0 <= self.min_speed_fraction < 1.0:
+            raise ValueError(
+                f"min_speed_fraction: expected a number in [0, 1), got {self.min_speed_fraction!r}"
+            )
+
+
+class UnicycleTracker:
+    """Tracks planned velocities with unicycles, one reference trajectory per robot.
+
+    Args:
+        config: gains and limits.
+    """
+
+    def __init__(self, config: TrackerConfig | None = None) -> None:
+        self.config = config or TrackerConfig()
+        self.reference: np.ndarray | None = None
+        """(n, 3) reference poses (x, y, θ), world frame, metres and radians."""
+
+    def reset(self) -> None:
+        """Forget the reference trajectories (new episode)."""
+        self.reference = None
+
+    def commands(
+        self,
+        positions: np.ndarray,
+        headings: np.ndarray,
+        planned_velocities: np.ndarray,
+        max_speeds: np.ndarray,
+        max_turn_rates: np.ndarray,
+        dt: float,
+    ) -> np.ndarray:
+        """Forward speed and turn rate for every robot to track its planned velocity.
+
+        Args:
+            positions: (n, 2) robot positions, world frame, metres.
+            headings: (n,) robot headings, radians.
+            planned_velocities: (n, 2) desired velocities, world frame, m/s.
+            max_speeds: (n,) speed limits, m/s.
+            max_turn_rates: (n,) turn-rate limits, rad/s.
+            dt: control period, seconds.
+
+        Returns:
+            (n, 2) commands ``(v, ω)`` in m/s and rad/s, within the limits.
+        """
+        cfg = self.config
+        n = len(positions)
+        if self.reference is None or len(self.reference) != n:
+            self.reference = np.column_stack([positions, headings])
+        speeds = np.linalg.norm(planned_velocities, axis=1)
+        moving = speeds > cfg.min_speed_fraction * max_speeds
+        planned_heading = np.where(
+            moving,
+            np.arctan2(planned_velocities[:, 1], planned_velocities[:, 0]),
+            self.reference[:, 2],
+        )
+        # Keep the reference near the robot: a blocked robot must not chase a runaway point.
+        drift = np.linalg.norm(self.reference[:, :2] - positions, axis=1) > cfg.resync_distance
+        self.reference[drift, :2] = positions[drift]
+        previous_heading = self.reference[:, 2].copy()
+        self.reference[:, :2] += np.where(moving[:, None], planned_velocities, 0.0) * dt
+        self.reference[:, 2] = planned_heading
+        v_ref = np.where(moving, speeds, 0.0)
+        w_ref = wrap_angle(planned_heading - previous_heading) / dt
+
+        delta = self.reference[:, :2] - positions
+        cos, sin = np.cos(headings), np.sin(headings)
+        e_x = cos * delta[:, 0] + sin * delta[:, 1]
+        e_y = -sin * delta[:, 0] + cos * delta[:, 1]
+        e_theta = wrap_angle(planned_heading - headings)
+        v = v_ref * np.cos(e_theta) + cfg.k_x * e_x
+        w = w_ref + v_ref * (cfg.k_y * e_y + cfg.k_theta * np.sin(e_theta))
+        # Facing far from the planned direction: turn first, do not drive off sideways.
+        misaligned = np.abs(e_theta) > 0.5 * np.pi
+        v = np.where(moving & ~misaligned, v, 0.0)
+        w = np.where(moving & ~misaligned, w, cfg.turn_in_place_gain * e_theta)
+        return np.column_stack(
+            [np.clip(v, -max_speeds, max_speeds), np.clip(w, -max_turn_rates, max_turn_rates)]
+        )
