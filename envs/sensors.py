@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -28,8 +29,8 @@ _HIT_SCALE = 1e6 / _ANGLE_TOL
 """Scale of the wedge tests, 1/metres: large enough that a hit's own range wins the minimum
 in ``_best_inverse_ranges`` for any range above a micrometre."""
 
-_TINY_M = 1e-300
-"""Floor on lengths before dividing; those pairs are skipped anyway."""
+_AT_VERTEX_M = 1e-12
+"""An origin this close to a segment end is on the segment, metres (range 0)."""
 
 
 def segments_from_polygons(
@@ -56,8 +57,7 @@ def segments_from_polygons(
         vertices = np.asarray(polygon, dtype=float)
         if vertices.ndim != 2 or vertices.shape[1] != 2 or vertices.shape[0] < 2:
             raise ValueError(
-                f"polygons[{index}] must be a (k, 2) array with k >= 2, got shape "
-                f"{vertices.shape}"
+                f"polygons[{index}] must be a (k, 2) array with k >= 2, got shape {vertices.shape}"
             )
         if not np.all(np.isfinite(vertices)):
             raise ValueError(f"polygons[{index}] has non-finite vertices: {vertices.tolist()}")
@@ -113,7 +113,9 @@ def _edge_on_inverse_ranges(
     """
     len_start = np.hypot(rel_start[:, 0], rel_start[:, 1])
     len_end = np.hypot(rel_end[:, 0], rel_end[:, 1])
-    contains_origin = np.einsum("pi,pi->p", rel_start, rel_end) <= 0.0
+    contains_origin = (np.einsum("pi,pi->p", rel_start, rel_end) <= 0.0) | (
+        np.minimum(len_start, len_end) <= _AT_VERTEX_M
+    )
     # Away from the origin the whole segment lies in the direction of its nearer end.
     nearer = np.where((len_start <= len_end)[:, None], rel_start, rel_end)
     near_len = np.minimum(len_start, len_end)
@@ -123,8 +125,7 @@ def _edge_on_inverse_ranges(
     sin = unit[:, None, 0] * ray_dirs[..., 1] - unit[:, None, 1] * ray_dirs[..., 0]
     cos = unit[:, None, 0] * ray_dirs[..., 0] + unit[:, None, 1] * ray_dirs[..., 1]
     aligned = (np.abs(sin) <= _ANGLE_TOL) & (cos > 0.0)
-    inverse = np.divide(1.0, near_len, out=np.full_like(near_len, np.inf),
-                        where=~contains_origin)
+    inverse = np.divide(1.0, near_len, out=np.full_like(near_len, np.inf), where=~contains_origin)
     return np.where(aligned | contains_origin[:, None], inverse[:, None], 0.0)
 
 
@@ -209,14 +210,16 @@ def _cast(
     len_b = np.sqrt(bx * bx + by * by)
     subtended = ax * by
     subtended -= ay * bx  # cross(A, B)
-    # Pairs seen edge-on (the segment on a line through the origin) go to an exact slow path.
+    # Pairs seen edge-on (the segment on a line through the origin, or the origin at one of
+    # its ends) go to an exact slow path.
     seen = np.abs(subtended) > _DEGENERATE_SIN * len_a * len_b
+    seen &= np.minimum(len_a, len_b) > _AT_VERTEX_M
     visible = seen if ignored is None else seen & ~ignored
     inverse_area = np.divide(1.0, subtended, out=np.zeros_like(subtended), where=visible)
     scale_a = np.sign(inverse_area)  # σ, zero for pairs to skip
     scale_a *= _HIT_SCALE
-    scale_b = scale_a / np.maximum(len_b, _TINY_M)
-    scale_a /= np.maximum(len_a, _TINY_M)
+    scale_b = scale_a / np.maximum(len_b, _AT_VERTEX_M)
+    scale_a /= np.maximum(len_a, _AT_VERTEX_M)
 
     # With d = (dx, dy, 1) and H = _HIT_SCALE:
     #   H (cross(σA/|A|, d) + tol) = (-H σ Ay/|A|,  H σ Ax/|A|, H tol) . d
@@ -251,7 +254,9 @@ def _cast(
             for k0 in range(0, n_rays, rays_per_block):
                 rays = slice(k0, k0 + rays_per_block)
                 inverse[robots, rays] = _best_inverse_ranges(
-                    ray_dirs[robots, rays], start_side[robots], end_side[robots],
+                    ray_dirs[robots, rays],
+                    start_side[robots],
+                    end_side[robots],
                     inverse_range[robots],
                 )
 
@@ -291,9 +296,10 @@ def cast_rays(
             ``seg_owner``; use an id no segment has (e.g. -1) to exclude nothing.
 
     Returns:
-        (n, R) ranges in [0, max_range], metres. An origin on a segment (or at its end) gives
-        0 on every ray; a ray through a vertex (within 1e-9 rad) hits it; a ray along a
-        segment hits its nearer end. Ranges under a micrometre may read a micrometre.
+        (n, R) ranges in [0, max_range], metres. An origin on a segment (to about 1e-12 of
+        its length) gives 0 on every ray; a ray through a vertex (to 1e-9 rad) hits it; a
+        ray along a segment hits its nearer end. Ranges under a micrometre may read a
+        micrometre.
 
     Raises:
         ValueError: a shape, ``max_range`` or owner argument is invalid, or an input is not
@@ -310,9 +316,7 @@ def cast_rays(
     seg_starts, seg_ends, ignored = _validated_segments(
         n, seg_starts, seg_ends, max_range, seg_owner, exclude_owner
     )
-    return _cast(
-        origins, np.cos(angles), np.sin(angles), seg_starts, seg_ends, max_range, ignored
-    )
+    return _cast(origins, np.cos(angles), np.sin(angles), seg_starts, seg_ends, max_range, ignored)
 
 
 @dataclass(frozen=True)
@@ -362,6 +366,15 @@ class Lidar:
         half = 0.5 * self.fov_rad
         return np.linspace(self.angle_offset_rad - half, self.angle_offset_rad + half, self.n_rays)
 
+    @cached_property
+    def _ray_cos_sin(self) -> tuple[np.ndarray, np.ndarray]:
+        """(1, n_rays) cosines and sines of ``ray_angles_rad`` (read-only)."""
+        angles = self.ray_angles_rad[None, :]
+        cos, sin = np.cos(angles), np.sin(angles)
+        cos.flags.writeable = False
+        sin.flags.writeable = False
+        return cos, sin
+
     def scan(
         self,
         origins: np.ndarray,
@@ -394,9 +407,8 @@ class Lidar:
             n, seg_starts, seg_ends, self.max_range_m, seg_owner, exclude_owner
         )
         # Rotate the robot-frame ray directions by each heading (angle addition).
-        offsets = self.ray_angles_rad
         cos_h, sin_h = np.cos(headings)[:, None], np.sin(headings)[:, None]
-        cos_r, sin_r = np.cos(offsets)[None, :], np.sin(offsets)[None, :]
+        cos_r, sin_r = self._ray_cos_sin
         ray_x = cos_h * cos_r - sin_h * sin_r
         ray_y = sin_h * cos_r + cos_h * sin_r
         return _cast(origins, ray_x, ray_y, seg_starts, seg_ends, self.max_range_m, ignored)
@@ -444,8 +456,9 @@ def nearest_neighbours(
     if headings.shape != (n,):
         raise ValueError(f"headings must have shape ({n},), got {headings.shape}")
     if present.shape != (n,) or present.dtype != bool:
-        raise ValueError(f"present must be a bool array of shape ({n},), got "
-                         f"{present.dtype} {present.shape}")
+        raise ValueError(
+            f"present must be a bool array of shape ({n},), got {present.dtype} {present.shape}"
+        )
     if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 0:
         raise ValueError(f"k must be a non-negative int, got {k!r}")
     if not (max_distance > 0.0):
