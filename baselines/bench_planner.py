@@ -1,0 +1,298 @@
+"""Speed benchmark of the panel-method planner: planning time per control cycle vs robots.
+
+Run ``python -m panelnav.baselines.bench_planner``. Random layouts: robots and goals in a
+square (centres at least 0.6 m apart), four static 0.5 m boxes (16 static panels, spec §4),
+robots 0.20 × 0.15 m with random headings, robust configuration. For every size it times
+
+- ``plan``: one full :meth:`PanelMethodPlanner.plan` cycle (geometry, union boundary, solve,
+  coordination) with the exact block-removal solver;
+- ``block``: the block-removal solve alone on the prepared fields;
+- ``naive``: a dense LU per robot on the same fields (skipped above ``--naive-max``);
+- ``local``: a full cycle with the neighbour + far-field approximation.
+
+It also reports the approximation's direction error against the exact field. BLAS runs on one
+thread. Times are the minimum over ``--repeats`` runs; nothing is asserted (machine dependent).
+"""
+
+from __future__ import annotations
+
+import os
+
+# One BLAS thread; these must be set before numpy is imported.
+for _variable in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ[_variable] = "1"
+
+import argparse  # noqa: E402
+import contextlib  # noqa: E402
+import math  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from collections.abc import Callable  # noqa: E402
+from dataclasses import dataclass  # noqa: E402
+from typing import Any  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from panelnav.envs.snapshot import WorldSnapshot, rectangle_corners  # noqa: E402
+from panelnav.planners.multi import (  # noqa: E402
+    FieldProblem,
+    PanelConfig,
+    PanelMethodPlanner,
+    batch_velocity_direction_error_deg,
+    field_coverage,
+    robot_panel_sets,
+    solve_fields_block,
+    solve_fields_local,
+    solve_fields_naive,
+)
+
+ROBOT_SIZE_M = (0.20, 0.15)
+BOX_HALF_M = 0.25
+
+
+@dataclass(frozen=True)
+class Args:
+    """Benchmark settings."""
+
+    sizes: tuple[int, ...] = (2, 5, 10, 20, 50, 100, 200)
+    """Robot counts timed with the exact solver."""
+    approx_sizes: tuple[int, ...] = (500, 1000)
+    """Robot counts timed with the approximation only."""
+    naive_max: int = 200
+    """Largest robot count for which the naive per-robot solve is run."""
+    repeats: int = 5
+    """Timed runs per measurement (the minimum is reported)."""
+    error_size: int = 200
+    """Robot count at which the approximation's direction error is measured."""
+    error_layouts: int = 3
+    """Number of random layouts the direction error is pooled over."""
+    neighbours: int = 8
+    """Nearest robots treated exactly by the approximation."""
+    goal_neighbours: int = 4
+    """Robots nearest to each goal treated exactly by the approximation."""
+    seed: int = 0
+    """Seed of the layout generator."""
+    clock: str = "wall"
+    """``"wall"``: elapsed time; ``"cpu"``: this process's CPU time (less sensitive to other
+    load on the machine, since BLAS runs on one thread)."""
+
+
+def parse_args(argv: list[str] | None = None) -> Args:
+    defaults = Args()
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+
+    def sizes(text: str) -> tuple[int, ...]:
+        return tuple(int(x) for x in text.split(",") if x)
+
+    parser.add_argument("--sizes", type=sizes, default=defaults.sizes)
+    parser.add_argument("--approx-sizes", type=sizes, default=defaults.approx_sizes)
+    parser.add_argument("--naive-max", type=int, default=defaults.naive_max)
+    parser.add_argument("--repeats", type=int, default=defaults.repeats)
+    parser.add_argument("--error-size", type=int, default=defaults.error_size)
+    parser.add_argument("--error-layouts", type=int, default=defaults.error_layouts)
+    parser.add_argument("--neighbours", type=int, default=defaults.neighbours)
+    parser.add_argument("--goal-neighbours", type=int, default=defaults.goal_neighbours)
+    parser.add_argument("--seed", type=int, default=defaults.seed)
+    parser.add_argument("--clock", choices=("wall", "cpu"), default=defaults.clock)
+    ns = parser.parse_args(argv)
+    return Args(
+        sizes=ns.sizes,
+        approx_sizes=ns.approx_sizes,
+        naive_max=ns.naive_max,
+        repeats=max(1, ns.repeats),
+        error_size=ns.error_size,
+        error_layouts=max(1, ns.error_layouts),
+        neighbours=ns.neighbours,
+        goal_neighbours=ns.goal_neighbours,
+        seed=ns.seed,
+        clock=ns.clock,
+    )
+
+
+def _box(centre: np.ndarray, half: float) -> np.ndarray:
+    x, y = centre
+    return np.array(
+        [[x - half, y - half], [x + half, y - half], [x + half, y + half], [x - half, y + half]]
+    )
+
+
+def _spaced_points(
+    count: int, side: float, min_gap: float, avoid: np.ndarray, rng: np.random.Generator
+) -> np.ndarray:
+    """``count`` points in the square ``[-side/2, side/2]²``, pairwise and from ``avoid`` at
+    least ``min_gap`` apart (rejection sampling in batches)."""
+    points = np.zeros((0, 2))
+    while len(points) < count:
+        for candidate in rng.uniform(-side / 2, side / 2, (4 * count, 2)):
+            if len(points) == count:
+                break
+            others = np.concatenate([points, avoid])
+            if len(others) and np.min(np.hypot(*(others - candidate).T)) < min_gap:
+                continue
+            points = np.concatenate([points, candidate[None]])
+    return points
+
+
+def random_layout(n: int, rng: np.random.Generator) -> WorldSnapshot:
+    """A random benchmark world of ``n`` robots (see the module docstring)."""
+    side = math.sqrt(n) + 2.0
+    centres = rng.uniform(-side / 3, side / 3, (4, 2))
+    static = tuple(_box(c, BOX_HALF_M) for c in centres)
+    keep_clear = np.repeat(centres, 1, axis=0)
+    positions = _spaced_points(n, side, 0.6, keep_clear, rng)
+    goals = _spaced_points(n, side, 0.6, keep_clear, rng)
+    headings = rng.uniform(-math.pi, math.pi, n)
+    sizes = np.tile(ROBOT_SIZE_M, (n, 1))
+    return WorldSnapshot(
+        time_s=0.0,
+        control_dt_s=0.1,
+        agent_ids=tuple(f"robot_{i}" for i in range(n)),
+        positions=positions,
+        headings=headings,
+        velocities=np.zeros((n, 2)),
+        angular_velocities=np.zeros(n),
+        sizes=sizes,
+        goals=goals,
+        max_speeds=np.full(n, 0.1),
+        max_turn_rates=np.ones(n),
+        active=np.ones(n, dtype=bool),
+        arrived=np.zeros(n, dtype=bool),
+        robot_polygons=rectangle_corners(positions, headings, sizes),
+        static_polygons=static,
+        moving_polygons=(),
+        moving_velocities=np.zeros((0, 2)),
+        wall_polygons=(),
+        arena=(-side / 2, -side / 2, side / 2, side / 2),
+        walled=False,
+        goal_tolerance_m=0.05,
+    )
+
+
+def best_time_ms(function: Callable[[], Any], repeats: int, clock: str = "wall") -> float:
+    """Minimum time of ``repeats`` calls after one warm-up call, milliseconds."""
+    timer = time.process_time if clock == "cpu" else time.perf_counter
+    function()
+    best = math.inf
+    for _ in range(repeats):
+        start = timer()
+        function()
+        best = min(best, timer() - start)
+    return 1e3 * best
+
+
+def usable_fields(problem: FieldProblem, a_max: np.ndarray) -> np.ndarray:
+    """(n_p,) fields the coordinator would follow: a_max > 0, goal and robot not covered."""
+    inside, covered = field_coverage(problem)
+    return (a_max > 0) & ~inside & ~covered
+
+
+def _thread_note() -> str:
+    with contextlib.suppress(ImportError):
+        import threadpoolctl  # type: ignore[import-not-found]
+
+        info = threadpoolctl.threadpool_info()
+        threads = sorted({entry.get("num_threads") for entry in info})
+        return f"BLAS threads (threadpoolctl): {threads}"
+    return "BLAS threads: OPENBLAS/OMP/MKL_NUM_THREADS=1 set before importing numpy"
+
+
+def main(argv: list[str] | None = None) -> None:
+    args = parse_args(argv)
+    rng = np.random.default_rng(args.seed)
+    exact = PanelMethodPlanner(PanelConfig.robust(solver="block"))
+    local = PanelMethodPlanner(
+        PanelConfig.robust(
+            solver="local",
+            local_neighbours=args.neighbours,
+            local_goal_neighbours=args.goal_neighbours,
+        )
+    )
+    print(_thread_note())
+    with contextlib.suppress(OSError):
+        load = os.getloadavg()
+        print(f"machine load average (1, 5, 15 min): {load[0]:.1f} {load[1]:.1f} {load[2]:.1f}")
+    print(
+        f"layouts: robots {ROBOT_SIZE_M[0]}x{ROBOT_SIZE_M[1]} m in a (sqrt(n)+2) m square, "
+        f"4 static boxes (16 panels); robust config; min of {args.repeats} runs, {args.clock} clock"
+    )
+    header = (
+        f"{'robots':>6} {'panels':>6} {'plan ms':>9} {'block ms':>9} {'naive ms':>10} "
+        f"{'naive/block':>11} {'naive/plan':>10} {'local plan ms':>13}"
+    )
+    print(header)
+    print("-" * len(header))
+    for n in sorted(set(args.sizes) | set(args.approx_sizes)):
+        snapshot = random_layout(n, rng)
+        problem, _ = exact.build_problem(snapshot)
+        panels = robot_panel_sets(problem).base.count
+        cells = [f"{n:>6}", f"{panels:>6}"]
+        if n in args.sizes:
+            plan_ms = best_time_ms(lambda s=snapshot: exact.plan(s), args.repeats, args.clock)
+            block_ms = best_time_ms(
+                lambda p=problem: solve_fields_block(p), args.repeats, args.clock
+            )
+            cells += [f"{plan_ms:>9.2f}", f"{block_ms:>9.2f}"]
+            if n <= args.naive_max:
+                naive_repeats = args.repeats if n <= 50 else 1
+                naive_ms = best_time_ms(
+                    lambda p=problem: solve_fields_naive(p), naive_repeats, args.clock
+                )
+                cells += [
+                    f"{naive_ms:>10.1f}",
+                    f"{naive_ms / block_ms:>10.1f}x",
+                    f"{naive_ms / plan_ms:>9.1f}x",
+                ]
+            else:
+                cells += [f"{'skipped':>10}", f"{'-':>11}", f"{'-':>10}"]
+        else:
+            cells += [f"{'-':>9}", f"{'-':>9}", f"{'skipped':>10}", f"{'-':>11}", f"{'-':>10}"]
+        if n in args.approx_sizes or n == args.error_size:
+            local_ms = best_time_ms(
+                lambda s=snapshot: local.plan(s), max(1, args.repeats // 2), args.clock
+            )
+            cells.append(f"{local_ms:>13.1f}")
+        else:
+            cells.append(f"{'-':>13}")
+        print(" ".join(cells))
+        sys.stdout.flush()
+    if args.naive_max < max(args.sizes, default=0):
+        print(
+            f"naive solve skipped above {args.naive_max} robots (O(n m^3): it would take too long)"
+        )
+    print("naive skipped for the approximation-only sizes: the exact solve is not run there")
+
+    # Direction error of the approximation against the exact field.
+    errors, usable, absolute = [], [], []
+    for _ in range(args.error_layouts):
+        snapshot = random_layout(args.error_size, rng)
+        problem, _ = exact.build_problem(snapshot)
+        reference = solve_fields_block(problem)
+        approx = solve_fields_local(problem, args.neighbours, args.goal_neighbours)
+        errors.append(batch_velocity_direction_error_deg(reference, approx))
+        absolute.append(np.hypot(*(approx.velocity - reference.velocity).T))
+        usable.append(usable_fields(problem, reference.a_max))
+    error = np.concatenate(errors)
+    mask = np.concatenate(usable)
+    speed_error = np.concatenate(absolute)[mask] / exact.config.uniform_speed
+    print(
+        f"\napproximation direction error at {args.error_size} robots, "
+        f"{args.error_layouts} layouts, k={args.neighbours} nearest + "
+        f"{args.goal_neighbours} nearest the goal:"
+    )
+    for label, values in (
+        ("fields followed (a_max>0, goal free)", error[mask]),
+        ("all fields", error),
+    ):
+        print(
+            f"  {label:<38} n={len(values):>4}  median {np.median(values):6.2f} deg  "
+            f"p90 {np.quantile(values, 0.9):6.2f} deg  max {np.max(values):7.2f} deg"
+        )
+    print(
+        f"  {'|u_approx - u_exact| / U, fields followed':<38} median {np.median(speed_error):.4f}"
+        f"  p90 {np.quantile(speed_error, 0.9):.4f}  max {np.max(speed_error):.4f}"
+        " (large angles only where |u| is small, near stagnation points)"
+    )
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,276 @@
+"""Polygons to panels: orientation, splitting, inflation, point in polygon, union boundaries."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from panelnav.planners.geometry import (
+    boundary_pieces,
+    grow_close_bodies,
+    inflate_polygon,
+    inflate_polygons,
+    normalise_polygon,
+    normalise_polygons,
+    overlapping_box_pairs,
+    points_in_polygon,
+    polygon_pair_distances,
+    polygon_panels,
+    signed_area,
+    split_segments,
+    union_boundary_panels,
+)
+
+
+def square(cx: float, cy: float, half: float) -> np.ndarray:
+    return np.array(
+        [
+            [cx - half, cy - half],
+            [cx + half, cy - half],
+            [cx + half, cy + half],
+            [cx - half, cy + half],
+        ]
+    )
+
+
+L_SHAPE = np.array([[0, 0], [2, 0], [2, 1], [1, 1], [1, 2], [0, 2]], dtype=float)
+
+
+def convex_polygon(draw: st.DrawFn, centre: tuple[float, float], radius: float) -> np.ndarray:
+    k = draw(st.integers(3, 7))
+    gaps = np.array(draw(st.lists(st.floats(0.3, 1.0), min_size=k, max_size=k)))
+    angles = np.cumsum(gaps / gaps.sum() * 2 * math.pi) + draw(st.floats(0, 2 * math.pi))
+    return np.asarray(centre) + radius * np.stack([np.cos(angles), np.sin(angles)], axis=1)
+
+
+@st.composite
+def convex_polygons(draw: st.DrawFn) -> np.ndarray:
+    return convex_polygon(
+        draw, (draw(st.floats(-2, 2)), draw(st.floats(-2, 2))), draw(st.floats(0.2, 1.5))
+    )
+
+
+# -- orientation and validation ---------------------------------------------------------------
+
+
+def test_clockwise_polygon_is_returned_counter_clockwise() -> None:
+    clockwise = square(0, 0, 1)[::-1]
+    assert signed_area(clockwise) < 0
+    ccw = normalise_polygon(clockwise)
+    assert signed_area(ccw) == pytest.approx(4.0)
+    panels = polygon_panels([clockwise])
+    # Outward normals: from the centre to each midpoint, along the normal.
+    assert np.all(np.einsum("ij,ij->i", panels.midpoints, panels.normals) > 0)
+
+
+def test_repeated_and_closing_vertices_are_dropped() -> None:
+    poly = np.array([[0, 0], [1, 0], [1, 0], [1, 1], [0, 1], [0, 0]], dtype=float)
+    assert len(normalise_polygon(poly)) == 4
+
+
+@pytest.mark.parametrize(
+    "bad, message",
+    [
+        (np.zeros((3, 3)), "shape"),
+        (np.array([[0, 0], [1, 0]]), "at least 3"),
+        (np.array([[0, 0], [1, 0], [2, 0]]), "degenerate"),
+        (np.array([[0, 0], [1, np.nan], [0, 1]]), "finite"),
+    ],
+)
+def test_bad_polygons_raise_naming_the_argument(bad: np.ndarray, message: str) -> None:
+    with pytest.raises(ValueError, match=message):
+        normalise_polygon(bad, "obstacle")
+    with pytest.raises(ValueError, match=r"polygons\[1\]"):
+        normalise_polygons([square(0, 0, 1), bad])
+
+
+def test_batched_normalisation_matches_single() -> None:
+    polys = [square(0, 0, 1), square(3, 0, 0.5)[::-1], L_SHAPE, L_SHAPE[::-1]]
+    for batch, single in zip(normalise_polygons(polys), polys, strict=True):
+        np.testing.assert_array_equal(batch, normalise_polygon(single))
+
+
+# -- splitting ------------------------------------------------------------------------------
+
+
+@given(length=st.floats(0.01, 10.0), max_length=st.floats(0.05, 3.0))
+def test_split_panels_are_bounded_and_cover_the_segment(length: float, max_length: float) -> None:
+    starts = np.array([[0.0, 0.0]])
+    ends = np.array([[length * 0.6, length * 0.8]])
+    s, e, parent = split_segments(starts, ends, max_length)
+    lengths = np.linalg.norm(e - s, axis=1)
+    assert len(s) == max(1, math.ceil(length / max_length - 1e-12))
+    assert np.all(lengths <= max_length * (1 + 1e-9))
+    assert lengths.sum() == pytest.approx(length)
+    np.testing.assert_allclose(s[1:], e[:-1])  # consecutive, start to end
+    assert np.all(parent == 0)
+
+
+def test_polygon_panels_one_per_edge_by_default_and_split_on_request() -> None:
+    assert polygon_panels([square(0, 0, 1)]).count == 4
+    split = polygon_panels([square(0, 0, 1)], max_panel_length=0.5)
+    assert split.count == 16
+    assert split.lengths.sum() == pytest.approx(8.0)
+    with pytest.raises(ValueError, match="max_panel_length"):
+        polygon_panels([square(0, 0, 1)], max_panel_length=-1.0)
+
+
+# -- inflation ------------------------------------------------------------------------------
+
+
+def test_rectangle_inflation_stays_a_rectangle() -> None:
+    grown = inflate_polygon(square(0, 0, 1), 0.25)
+    np.testing.assert_allclose(grown, square(0, 0, 1.25))
+
+
+@settings(max_examples=40, deadline=None)
+@given(poly=convex_polygons(), radius=st.floats(0.01, 0.5))
+def test_inflation_contains_the_minkowski_sum(poly: np.ndarray, radius: float) -> None:
+    grown = inflate_polygon(poly, radius, max_corner_angle=math.pi / 4)
+    ccw = normalise_polygon(poly)
+    # Points at distance radius * 0.999 from the polygon, off every edge and round every corner.
+    starts, ends = ccw, np.roll(ccw, -1, axis=0)
+    t = np.linspace(0, 1, 7)
+    delta = ends - starts
+    normals = np.stack([delta[:, 1], -delta[:, 0]], axis=1) / np.linalg.norm(delta, axis=1)[:, None]
+    edge_points = (starts[:, None] + t[None, :, None] * delta[:, None]) + 0.999 * radius * normals[
+        :, None
+    ]
+    angles = np.linspace(0, 2 * math.pi, 24, endpoint=False)
+    corner_points = ccw[:, None] + 0.999 * radius * np.stack([np.cos(angles), np.sin(angles)], 1)
+    probes = np.concatenate([edge_points.reshape(-1, 2), corner_points.reshape(-1, 2)])
+    assert np.all(points_in_polygon(probes, grown))
+    assert np.all(points_in_polygon(ccw, grown))
+    # And it overshoots the exact offset by at most radius * (1/cos(step/2) - 1) <= 8.3 %.
+    rel = grown[:, None, :] - starts[None, :, :]
+    s = np.clip(np.einsum("vek,ek->ve", rel, delta) / np.einsum("ek,ek->e", delta, delta), 0, 1)
+    gap = np.linalg.norm(rel - s[..., None] * delta[None], axis=2).min(axis=1)
+    assert np.all(gap <= radius * 1.083 + 1e-12)
+    assert np.all(gap >= radius * (1 - 1e-9))
+
+
+def test_batched_inflation_matches_single() -> None:
+    polys = [square(0, 0, 1), np.array([[0, 0], [1, 0], [0.5, 3]]), L_SHAPE]
+    for batch, poly in zip(inflate_polygons(polys, 0.1), polys, strict=True):
+        np.testing.assert_allclose(batch, inflate_polygon(poly, 0.1))
+
+
+def test_non_convex_inflation_moves_reflex_corner_inwards() -> None:
+    grown = inflate_polygon(L_SHAPE, 0.1)
+    assert len(grown) == 6
+    np.testing.assert_allclose(grown[3], [1.1, 1.1])  # the reflex corner
+    assert signed_area(grown) > signed_area(L_SHAPE)
+
+
+def test_non_convex_inflation_too_large_raises() -> None:
+    notch = np.array([[0, 0], [3, 0], [3, 2], [1.6, 2], [1.5, 0.5], [1.4, 2], [0, 2]], dtype=float)
+    with pytest.raises(ValueError, match="too large"):
+        inflate_polygon(notch, 0.5)
+
+
+def test_negative_radius_raises() -> None:
+    with pytest.raises(ValueError, match="radius"):
+        inflate_polygon(square(0, 0, 1), -0.1)
+
+
+# -- point in polygon -----------------------------------------------------------------------
+
+
+def test_point_in_polygon_known_cases() -> None:
+    points = np.array([[0.5, 0.5], [1.5, 0.5], [0.5, 1.5], [1.5, 1.5], [-0.1, 0.5], [2.1, 0.5]])
+    expected = [True, True, True, False, False, False]
+    assert points_in_polygon(points, L_SHAPE).tolist() == expected
+    assert points_in_polygon(points, L_SHAPE[::-1]).tolist() == expected
+
+
+# -- union boundary -------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "bodies, perimeter",
+    [
+        ([square(0, 0, 1), square(1, 1, 1)], 12.0),  # overlapping corners
+        ([square(0, 0, 1), square(2, 0, 1)], 12.0),  # faces pressed together
+        ([square(0, 0, 1), square(1, 0, 1)], 10.0),  # coincident top and bottom faces
+        ([square(0, 0, 1), square(0, 0, 0.5)], 8.0),  # one inside the other
+        ([square(0, 0, 1), square(5, 0, 1)], 16.0),  # apart
+    ],
+)
+def test_union_boundary_perimeter(bodies: list[np.ndarray], perimeter: float) -> None:
+    panels = union_boundary_panels(bodies)
+    assert panels.lengths.sum() == pytest.approx(perimeter, abs=1e-9)
+
+
+def test_union_of_disjoint_bodies_keeps_one_panel_per_edge() -> None:
+    panels = union_boundary_panels([square(0, 0, 1), square(5, 0, 1)])
+    assert panels.count == 8
+
+
+def test_union_pieces_record_who_covers_them() -> None:
+    pieces = boundary_pieces([square(0, 0, 1), square(1, 1, 1)])
+    covered = pieces.cover_count > 0
+    # Each body has two edge pieces inside the other, 1 m each.
+    lengths = np.linalg.norm(pieces.ends - pieces.starts, axis=1)
+    assert lengths[covered].sum() == pytest.approx(4.0)
+    assert np.all(pieces.sole_cover[covered] == 1 - pieces.body_index[covered])
+
+
+@st.composite
+def overlapping_layouts(draw: st.DrawFn) -> list[np.ndarray]:
+    count = draw(st.integers(2, 4))
+    return [
+        convex_polygon(
+            draw, (draw(st.floats(-1, 1)), draw(st.floats(-1, 1))), draw(st.floats(0.4, 1.2))
+        )
+        for _ in range(count)
+    ]
+
+
+@settings(max_examples=40, deadline=None)
+@given(bodies=overlapping_layouts())
+def test_union_boundary_is_closed_and_outside_the_other_bodies(bodies: list[np.ndarray]) -> None:
+    panels = union_boundary_panels(bodies)
+    # Closed loops: every panel end is some panel's start.
+    distance = np.linalg.norm(panels.ends[:, None, :] - panels.starts[None, :, :], axis=2)
+    assert np.all(distance.min(axis=1) < 1e-6)
+    # Just outside every panel is outside every body; just inside is inside its own body.
+    outside = panels.midpoints + 1e-6 * panels.normals
+    inside = panels.midpoints - 1e-6 * panels.normals
+    polys = normalise_polygons(bodies)
+    for b, poly in enumerate(polys):
+        assert not np.any(points_in_polygon(outside, poly))
+        own = panels.body_index == b
+        assert np.all(points_in_polygon(inside[own], poly))
+
+
+# -- near-touching bodies and box pairs -------------------------------------------------------
+
+
+def test_grow_close_bodies_grows_only_near_touching_pairs() -> None:
+    bodies = [square(0, 0, 1), square(2.02, 0, 1), square(2, 0, 1)[:, :] + [0, 10], square(6, 0, 1)]
+    grown_bodies, grown = grow_close_bodies(bodies, gap=0.03)
+    assert grown.tolist() == [True, True, False, False]
+    distance = polygon_pair_distances(grown_bodies, np.array([[0, 1]]))
+    assert distance[0] == 0.0
+    # Touching bodies are left to the union boundary.
+    _, grown = grow_close_bodies([square(0, 0, 1), square(2, 0, 1)], gap=0.03)
+    assert not grown.any()
+
+
+def test_overlapping_box_pairs_matches_brute_force() -> None:
+    rng = np.random.default_rng(3)
+    lo = rng.uniform(0, 10, (60, 2))
+    boxes = np.concatenate([lo, lo + rng.uniform(0.1, 1.5, (60, 2))], axis=1)
+    pairs = {tuple(p) for p in overlapping_box_pairs(boxes, margin=0.05)}
+    brute = {
+        (i, j)
+        for i in range(60)
+        for j in range(i + 1, 60)
+        if np.all(boxes[i, :2] - 0.05 <= boxes[j, 2:] + 0.05)
+        and np.all(boxes[j, :2] - 0.05 <= boxes[i, 2:] + 0.05)
+    }
+    assert pairs == brute

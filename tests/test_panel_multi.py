@@ -1,0 +1,522 @@
+"""The multi-robot coordinator and its batched solvers (paper §4, spec §2-4)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from panelnav.envs.snapshot import WorldSnapshot, rectangle_corners
+from panelnav.planners.base import PlanResult
+from panelnav.planners.multi import (
+    PanelConfig,
+    PanelMethodPlanner,
+    batch_velocity_direction_error_deg,
+    field_problem,
+    robot_panel_sets,
+    solve_fields_block,
+    solve_fields_local,
+    solve_fields_naive,
+)
+from panelnav.planners.panel import solve_field
+
+SIZE = (0.2, 0.15)
+
+
+def box(x0: float, y0: float, x1: float, y1: float) -> np.ndarray:
+    return np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]], dtype=float)
+
+
+def make_snapshot(
+    positions,
+    goals,
+    headings=None,
+    static=(),
+    active=None,
+    arrived=None,
+    max_speed: float = 0.1,
+    dt: float = 0.1,
+) -> WorldSnapshot:
+    positions = np.asarray(positions, dtype=float)
+    n = len(positions)
+    headings = np.zeros(n) if headings is None else np.asarray(headings, dtype=float)
+    sizes = np.tile(SIZE, (n, 1))
+    active = np.ones(n, bool) if active is None else np.asarray(active, bool)
+    arrived = np.zeros(n, bool) if arrived is None else np.asarray(arrived, bool)
+    return WorldSnapshot(
+        time_s=0.0,
+        control_dt_s=dt,
+        agent_ids=tuple(f"robot_{i}" for i in range(n)),
+        positions=positions,
+        headings=headings,
+        velocities=np.zeros((n, 2)),
+        angular_velocities=np.zeros(n),
+        sizes=sizes,
+        goals=np.asarray(goals, dtype=float),
+        max_speeds=np.full(n, max_speed),
+        max_turn_rates=np.ones(n),
+        active=active,
+        arrived=arrived,
+        robot_polygons=rectangle_corners(positions, headings, sizes),
+        static_polygons=tuple(np.asarray(p, float) for p in static),
+        moving_polygons=(),
+        moving_velocities=np.zeros((0, 2)),
+        wall_polygons=(),
+        arena=(-5.0, -5.0, 5.0, 5.0),
+        walled=False,
+        goal_tolerance_m=0.05,
+    )
+
+
+def crowded_snapshot(n: int, seed: int) -> WorldSnapshot:
+    """Robots close enough that their bodies overlap each other and the boxes."""
+    rng = np.random.default_rng(seed)
+    side = 0.5 * math.sqrt(n) + 1.0
+    static = [box(-0.4, -0.4, 0.0, 0.0), box(0.6, 0.5, 1.0, 0.8)]
+    return make_snapshot(
+        rng.uniform(-side, side, (n, 2)),
+        rng.uniform(-side, side, (n, 2)),
+        headings=rng.uniform(-math.pi, math.pi, n),
+        static=static,
+    )
+
+
+PAIR_WALLS = [box(0.2, -0.05, 4.0, 0.05), box(-4.0, -0.05, -0.2, 0.05)]
+
+
+def mirror_pair_snapshot() -> WorldSnapshot:
+    """Two robots mirror-symmetric about x = 0 heading for a gap in a wall."""
+    return make_snapshot(
+        [(0.6, 1.5), (-0.6, 1.5)],
+        [(-0.6, -1.2), (0.6, -1.2)],
+        headings=[-math.pi / 2, -math.pi / 2],
+        static=PAIR_WALLS,
+    )
+
+
+# -- exact solvers agree ----------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "config",
+    [PanelConfig.robust(), PanelConfig.paper(), PanelConfig.robust(max_panel_length_m=0.15)],
+    ids=["robust", "paper", "robust-split"],
+)
+@pytest.mark.parametrize("seed", [0, 1])
+def test_block_removal_matches_naive_per_robot_solve(config: PanelConfig, seed: int) -> None:
+    snapshot = crowded_snapshot(12, seed)
+    problem, _ = PanelMethodPlanner(config).build_problem(snapshot)
+    sets = robot_panel_sets(problem)
+    if config.union_panels:
+        assert sets.exposed.count > 0  # the bordering path is exercised
+    fast = solve_fields_block(problem, "per_robot")
+    slow = solve_fields_naive(problem)
+    scale = np.abs(slow.velocity).max()
+    np.testing.assert_allclose(fast.velocity, slow.velocity, rtol=0, atol=1e-10 * scale)
+    np.testing.assert_allclose(fast.a_max, slow.a_max, rtol=1e-10)
+    np.testing.assert_allclose(
+        fast.total_source_strength, slow.total_source_strength, rtol=1e-10, atol=1e-12
+    )
+    np.testing.assert_array_equal(fast.n_panels, slow.n_panels)
+    # Hager's estimate and LAPACK's agree within the usual factor of an estimator.
+    ratio = fast.condition / slow.condition
+    assert np.all((ratio > 0.3) & (ratio < 3.0))
+
+
+def test_block_solver_equals_single_field_for_each_robot() -> None:
+    snapshot = make_snapshot(
+        [(-1.0, 0.0), (1.0, 0.3)], [(2.0, 0.0), (-2.0, 0.5)], static=[box(-0.2, -0.2, 0.2, 0.2)]
+    )
+    problem, _ = PanelMethodPlanner(PanelConfig.paper()).build_problem(snapshot)
+    batch = solve_fields_block(problem)
+    for k in range(2):
+        others = [b for i, b in enumerate(problem.bodies) if i != problem.robot_body[k]]
+        field = solve_field(
+            others, goal=problem.goals[k], position=problem.positions[k], union=False
+        )
+        np.testing.assert_allclose(batch.velocity[k], field.velocity(problem.positions[k])[0])
+        assert batch.a_max[k] == pytest.approx(field.a_max, rel=1e-10)
+
+
+def test_robot_field_boundary_is_the_union_of_the_other_bodies() -> None:
+    # Robot 0's body covers part of the box; without it that part must be a panel again.
+    snapshot = make_snapshot(
+        [(0.1, 0.0), (2.0, 2.0)], [(3.0, 0.0), (-3.0, 0.0)], static=[box(0.2, -0.3, 1.0, 0.3)]
+    )
+    problem, _ = PanelMethodPlanner().build_problem(snapshot)
+    sets = robot_panel_sets(problem)
+    panels = sets.panels_of(0)
+    box_body = 0
+    on_box = panels.body_index == box_body
+    perimeter = 2 * (0.8 + 0.6) + 8 * PanelMethodPlanner().inflation_radius(np.array([SIZE]))
+    assert panels.lengths[on_box].sum() == pytest.approx(perimeter, rel=1e-9)
+
+
+# -- the local approximation ------------------------------------------------------------------
+
+
+def test_local_approximation_is_close_to_the_exact_field() -> None:
+    rng = np.random.default_rng(7)
+    n = 60
+    positions = np.stack(np.meshgrid(np.arange(10) * 0.8, np.arange(6) * 0.8), -1).reshape(-1, 2)
+    positions = positions + rng.uniform(-0.1, 0.1, positions.shape)
+    # Goals in an empty region to the right, so no goal is covered by another robot.
+    goals = positions[rng.permutation(n)] + [10.0, 0.0] + rng.uniform(-0.2, 0.2, positions.shape)
+    snapshot = make_snapshot(
+        positions, goals, headings=rng.uniform(-3, 3, n), static=[box(3.0, 1.7, 3.4, 2.1)]
+    )
+    planner = PanelMethodPlanner()
+    problem, _ = planner.build_problem(snapshot)
+    exact = solve_fields_block(problem)
+    approx = solve_fields_local(problem, neighbours=8, goal_neighbours=4)
+    error = batch_velocity_direction_error_deg(exact, approx)
+    usable = exact.a_max > 0
+    assert usable.sum() > 50
+    # A dense block of robots is the hard case (strong mutual interaction): a few degrees.
+    assert np.median(error[usable]) < 4.0
+    assert np.quantile(error[usable], 0.9) < 10.0
+    wider = solve_fields_local(problem, neighbours=30, goal_neighbours=4)
+    wider_error = batch_velocity_direction_error_deg(exact, wider)
+    assert np.median(wider_error[usable]) < 0.6 * np.median(error[usable])
+    # Everything exact when every robot is a neighbour.
+    full = solve_fields_local(problem, neighbours=n, goal_neighbours=0)
+    np.testing.assert_allclose(full.velocity, exact.velocity, rtol=1e-3, atol=1e-4)
+
+
+# -- the coordinator --------------------------------------------------------------------------
+
+
+def test_result_shapes_and_types() -> None:
+    snapshot = crowded_snapshot(7, 3)
+    result = PanelMethodPlanner().plan(snapshot)
+    assert isinstance(result, PlanResult)
+    assert result.velocities.shape == (7, 2)
+    for name in (
+        "a_max",
+        "omega_ratio",
+        "condition",
+        "held",
+        "symmetry_slowed",
+        "escaped_stagnation",
+        "converged",
+        "field_speed",
+        "snapped",
+        "goal_covered",
+    ):
+        assert result.diagnostics[name].shape == (7,)
+        np.testing.assert_array_equal(getattr(result, name), result.diagnostics[name])
+    for name in ("held", "symmetry_slowed", "escaped_stagnation", "converged"):
+        assert result.diagnostics[name].dtype == bool
+    speeds = np.hypot(*result.velocities.T)
+    assert np.all(speeds <= snapshot.max_speeds + 1e-12)
+
+
+def test_normalisation_fastest_robot_moves_at_v_max() -> None:
+    snapshot = make_snapshot(
+        [(-2.0, 0.0), (0.0, 2.0), (1.5, -1.5)],
+        [(2.0, 0.5), (0.3, -2.0), (-1.0, 1.0)],
+        static=[box(-0.3, -0.3, 0.3, 0.3)],
+        max_speed=0.2,
+    )
+    result = PanelMethodPlanner(PanelConfig.paper()).plan(snapshot)
+    speeds = np.hypot(*result.velocities.T)
+    assert speeds.max() == pytest.approx(0.2)
+    field_speed = result.field_speed
+    np.testing.assert_allclose(speeds, 0.2 * field_speed / field_speed.max())
+    # Directions are the field's.
+    assert np.all(result.converged)
+
+
+def test_inactive_robots_get_zero_velocity() -> None:
+    snapshot = make_snapshot(
+        [(-2.0, 0.0), (0.0, 2.0), (1.5, -1.5)],
+        [(2.0, 0.5), (0.3, -2.0), (-1.0, 1.0)],
+        active=[True, False, True],
+        arrived=[False, True, False],
+    )
+    for config in (PanelConfig.robust(), PanelConfig.paper()):
+        result = PanelMethodPlanner(config).plan(snapshot)
+        np.testing.assert_array_equal(result.velocities[1], [0.0, 0.0])
+        assert np.all(np.hypot(*result.velocities[[0, 2]].T) > 0)
+    removed = make_snapshot(
+        [(-2.0, 0.0), (0.0, 2.0)], [(2.0, 0.5), (0.3, -2.0)], active=[True, False]
+    )
+    result = PanelMethodPlanner().plan(removed)
+    np.testing.assert_array_equal(result.velocities[1], [0.0, 0.0])
+    assert math.isnan(result.a_max[1])
+
+
+def test_symmetric_pair_gets_one_slowed_robot_in_robust_mode() -> None:
+    result = PanelMethodPlanner(PanelConfig.robust()).plan(mirror_pair_snapshot())
+    speed = result.field_speed
+    assert abs(speed[0] - speed[1]) <= 1e-9 * speed[0]  # mirror images, up to rounding
+    assert result.symmetry_slowed.tolist() == [False, True]
+    np.testing.assert_array_equal(result.velocities[1], [0.0, 0.0])
+    assert np.hypot(*result.velocities[0]) == pytest.approx(0.1)
+
+
+def test_paper_symmetry_uses_exact_equality() -> None:
+    snapshot = make_snapshot(
+        [(0.6, 1.5), (-0.6, 1.5)], [(-0.6, -1.2), (0.6, -1.2)], static=PAIR_WALLS
+    )
+    config = PanelConfig.paper()
+    result = PanelMethodPlanner(config).plan(snapshot)
+    exact_tie = result.field_speed[0] == result.field_speed[1]
+    assert result.symmetry_slowed[1] == exact_tie
+    # A tolerance makes it fire whatever the last bits say.
+    loose = PanelMethodPlanner(config.replace(symmetry_rel_tol=0.01)).plan(snapshot)
+    assert loose.symmetry_slowed.tolist() == [False, True]
+
+
+def test_three_way_symmetry_interpolates_linearly() -> None:
+    snapshot = make_snapshot(
+        [(0.0, 0.0), (10.0, 0.0), (20.0, 0.0)], [(1.0, 0.0), (11.0, 0.0), (21.0, 0.0)]
+    )
+    result = PanelMethodPlanner(PanelConfig.paper(symmetry_rel_tol=0.5)).plan(snapshot)
+    speeds = np.hypot(*result.velocities.T)
+    np.testing.assert_allclose(speeds / speeds[0], [1.0, 0.5, 0.0], atol=0.05)
+    assert result.symmetry_slowed.tolist() == [False, True, True]
+
+
+def test_goal_covered_robot_holds_in_robust_mode_only() -> None:
+    # Robot 1 is parked on robot 0's goal.
+    snapshot = make_snapshot(
+        [(-2.0, 0.0), (1.0, 0.0)],
+        [(1.05, 0.0), (1.0, 0.0)],
+        active=[True, False],
+        arrived=[False, True],
+    )
+    robust = PanelMethodPlanner(PanelConfig.robust()).plan(snapshot)
+    assert robust.goal_covered[0] and robust.held[0]
+    np.testing.assert_array_equal(robust.velocities[0], [0.0, 0.0])
+    paper = PanelMethodPlanner(PanelConfig.paper()).plan(snapshot)
+    assert not paper.held[0]
+    assert np.hypot(*paper.velocities[0]) > 0
+
+
+def test_arrival_snap_lands_on_the_goal_in_robust_mode_only() -> None:
+    snapshot = make_snapshot([(0.0, 0.0), (-2.0, 1.0)], [(0.006, 0.0), (2.0, 1.0)])
+    robust = PanelMethodPlanner(PanelConfig.robust()).plan(snapshot)
+    assert robust.snapped.tolist() == [True, False]
+    np.testing.assert_allclose(robust.velocities[0], [0.06, 0.0])
+    # The snapping robot leaves u_max, so the other one moves at v_max.
+    assert np.hypot(*robust.velocities[1]) == pytest.approx(0.1)
+    paper = PanelMethodPlanner(PanelConfig.paper()).plan(snapshot)
+    assert not paper.snapped.any()
+    # Near its goal robot 0 sees |u| ~ g / (2 pi r), which freezes robot 1 (spec §3 fix 1).
+    assert np.hypot(*paper.velocities[1]) < 0.001
+
+
+def test_arrived_robots_count_in_u_max_only_in_paper_mode() -> None:
+    snapshot = make_snapshot(
+        [(0.0, 0.0), (-2.0, 1.0)],
+        [(0.02, 0.0), (2.0, 1.0)],
+        active=[False, True],
+        arrived=[True, False],
+    )
+    robust = PanelMethodPlanner(PanelConfig.robust()).plan(snapshot)
+    paper = PanelMethodPlanner(PanelConfig.paper()).plan(snapshot)
+    assert np.hypot(*robust.velocities[1]) == pytest.approx(0.1)
+    assert np.hypot(*paper.velocities[1]) < 0.01
+
+
+def test_inside_escape_in_robust_mode() -> None:
+    # Robot 1 starts inside robot 0's inflated body.
+    snapshot = make_snapshot([(0.0, 0.0), (0.15, 0.0)], [(3.0, 0.0), (-3.0, 0.0)])
+    result = PanelMethodPlanner(PanelConfig.robust()).plan(snapshot)
+    assert result.diagnostics["escaped_inside"].all()
+    # Each moves away from the other.
+    assert result.velocities[0, 0] < 0 < result.velocities[1, 0]
+    speeds = np.hypot(*result.velocities.T)
+    np.testing.assert_allclose(speeds, 0.2 * 0.1)
+
+
+def test_stagnation_push_points_away_from_the_obstacle() -> None:
+    # Upstream of a box on its axis, the box's outflow and the uniform flow plus sink cancel
+    # at a stagnation point (paper §5); find it by bisection and plan there.
+    obstacle = box(-0.3, -0.3, 0.3, 0.3)
+    planner = PanelMethodPlanner(PanelConfig.paper())
+    radius = planner.inflation_radius(np.array([SIZE]))
+    grown = box(-0.3 - radius, -0.3 - radius, 0.3 + radius, 0.3 + radius)
+
+    def axial_speed(x: float) -> float:
+        field = solve_field([grown], goal=(3.0, 0.0), position=(x, 0.0), union=False)
+        return float(field.velocity([(x, 0.0)])[0, 0])
+
+    low, high = -6.0, -0.3 - radius - 0.01
+    assert axial_speed(low) > 0 > axial_speed(high)
+    for _ in range(60):
+        middle = 0.5 * (low + high)
+        low, high = (middle, high) if axial_speed(middle) > 0 else (low, middle)
+    snapshot = make_snapshot([(low, 0.0)], [(3.0, 0.0)], static=[obstacle])
+    result = planner.plan(snapshot)
+    assert result.field_speed[0] < 1e-3
+    assert result.escaped_stagnation[0]
+    assert result.velocities[0, 0] < 0  # away from the box
+    assert np.hypot(*result.velocities[0]) == pytest.approx(0.2 * 0.1)
+
+
+def test_moving_obstacles_and_walls_are_obstacles() -> None:
+    base = make_snapshot([(-2.0, 0.0)], [(2.0, 0.0)])
+    wall = box(-0.1, -1.0, 0.1, 1.0)
+    moving = make_snapshot([(-2.0, 0.0)], [(2.0, 0.0)])
+    moving = WorldSnapshot(
+        **{**moving.__dict__, "moving_polygons": (wall,), "moving_velocities": np.zeros((1, 2))}
+    )
+    walled = WorldSnapshot(**{**base.__dict__, "wall_polygons": (wall,)})
+    static = make_snapshot([(-2.0, 0.0)], [(2.0, 0.0)], static=[wall])
+    planner = PanelMethodPlanner()
+    reference = planner.plan(static)
+    assert reference.n_panels[0] == 4
+    for snapshot in (moving, walled):
+        result = planner.plan(snapshot)
+        np.testing.assert_allclose(result.velocities, reference.velocities)
+    assert planner.plan(base).n_panels[0] == 0
+
+
+# -- configuration and input checking ---------------------------------------------------------
+
+
+def test_paper_and_robust_factories() -> None:
+    paper = PanelConfig.paper()
+    assert paper == PanelConfig(mode="paper")
+    assert paper.inflation == "half_largest_dimension"
+    assert paper.robot_obstacle == "doubled"
+    assert not paper.union_panels and paper.symmetry_rel_tol == 0.0
+    assert paper.arrival_radius_m == 0.0 and paper.low_speed_hold_fraction == 0.0
+    robust = PanelConfig.robust()
+    assert robust == PanelConfig()
+    assert robust.union_panels and robust.inflation == "circumradius"
+    assert robust.arrival_radius_m == pytest.approx(0.01)
+    # A fix can be switched on in paper mode.
+    assert PanelConfig.paper(union_panels=True).union_panels
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        ({"mode": "fast"}, "mode"),
+        ({"ratio": -1.0}, "ratio"),
+        ({"inflation": "radius"}, "inflation"),
+        ({"solver": "gpu"}, "solver"),
+        ({"merge_gap_m": -0.1}, "merge_gap_m"),
+        ({"low_speed_hold_fraction": 1.5}, "low_speed_hold_fraction"),
+        ({"max_panel_length_m": 0.0}, "max_panel_length_m"),
+        ({"local_neighbours": 2.5}, "local_neighbours"),
+        ({"union_panels": "yes"}, "union_panels"),
+    ],
+)
+def test_config_validation(kwargs, message: str) -> None:
+    with pytest.raises(ValueError, match=message):
+        PanelConfig(**kwargs)
+    with pytest.raises(TypeError):
+        PanelConfig(not_a_field=1)  # type: ignore[call-arg]
+
+
+def test_bad_snapshot_raises_naming_the_field() -> None:
+    snapshot = make_snapshot([(0.0, 0.0)], [(1.0, 0.0)])
+    bad = WorldSnapshot(**{**snapshot.__dict__, "positions": np.array([[np.nan, 0.0]])})
+    with pytest.raises(ValueError, match="positions"):
+        PanelMethodPlanner().plan(bad)
+    wrong = WorldSnapshot(**{**snapshot.__dict__, "goals": np.zeros((2, 2))})
+    with pytest.raises(ValueError, match="goals"):
+        PanelMethodPlanner().plan(wrong)
+
+
+def test_reset_takes_a_generator_and_planning_is_deterministic() -> None:
+    planner = PanelMethodPlanner()
+    with pytest.raises(ValueError, match="rng"):
+        planner.reset(42)  # type: ignore[arg-type]
+    planner.reset(np.random.default_rng(1))
+    snapshot = crowded_snapshot(6, 4)
+    first = planner.plan(snapshot).velocities
+    np.testing.assert_array_equal(PanelMethodPlanner().plan(snapshot).velocities, first)
+
+
+def test_solvers_selected_by_config_agree() -> None:
+    snapshot = crowded_snapshot(6, 5)
+    block = PanelMethodPlanner(PanelConfig(solver="block")).plan(snapshot)
+    naive = PanelMethodPlanner(PanelConfig(solver="naive")).plan(snapshot)
+    np.testing.assert_allclose(block.velocities, naive.velocities, atol=1e-12)
+
+
+def test_field_problem_without_robots_or_panels() -> None:
+    problem = field_problem([], np.zeros(0, int), np.array([-1]), np.zeros((1, 2)), np.ones((1, 2)))
+    batch = solve_fields_block(problem)
+    assert batch.n_panels[0] == 0 and batch.converged(30.0)[0]
+    np.testing.assert_allclose(batch.velocity, solve_fields_naive(problem).velocity)
+
+
+# -- paper scenarios, holonomic robots following the plan exactly (slow) ----------------------
+
+
+def holonomic_rollout(config, starts, goals, static, moving=None, steps=2600, tol=0.05):
+    """Integrate planned velocities (dt 0.1 s); moving = (start, velocity) of a 0.2 m box."""
+    positions = np.array(starts, dtype=float)
+    goals = np.array(goals, dtype=float)
+    n = len(positions)
+    arrived = np.zeros(n, dtype=bool)
+    headings = np.arctan2(*(goals - positions)[:, ::-1].T)
+    planner = PanelMethodPlanner(config)
+    planner.reset(np.random.default_rng(0))
+    arrival = np.full(n, np.nan)
+    closest = np.inf
+    box_centre = None if moving is None else np.array(moving[0], dtype=float)
+    for step in range(steps):
+        snapshot = make_snapshot(
+            positions, goals, headings=headings, static=static, active=~arrived, arrived=arrived
+        )
+        if box_centre is not None:
+            obstacle = box(*(box_centre - 0.1), *(box_centre + 0.1))
+            snapshot = WorldSnapshot(
+                **{
+                    **snapshot.__dict__,
+                    "moving_polygons": (obstacle,),
+                    "moving_velocities": np.array([moving[1]]),
+                }
+            )
+            box_centre = box_centre + 0.1 * np.asarray(moving[1])
+        velocities = planner.plan(snapshot).velocities
+        turning = np.hypot(*velocities.T) > 1e-9
+        headings[turning] = np.arctan2(velocities[turning, 1], velocities[turning, 0])
+        positions = positions + 0.1 * velocities
+        gaps = np.linalg.norm(positions[:, None] - positions[None], axis=2) + 9 * np.eye(n)
+        closest = min(closest, float(gaps.min()))
+        reached = ~arrived & (np.hypot(*(goals - positions).T) <= tol)
+        arrival[reached] = 0.1 * (step + 1)
+        arrived |= reached
+        if arrived.all():
+            break
+    return arrival, closest
+
+
+@pytest.mark.slow
+def test_paper_example_2_robust_mode_reaches_every_goal_without_contact() -> None:
+    arrival, closest = holonomic_rollout(
+        PanelConfig.robust(),
+        [(0, 1.5), (0.5, -1), (0.5, 0.5), (1, 1), (1, -0.5)],
+        [(5, -1), (5, 1), (5, 0), (6, -0.5), (6, 0.5)],
+        [box(2, 0.5, 2.6, 1.1), box(3.3, -1.1, 3.9, -0.5)],
+        moving=((5.0, -1.5), (-0.045, 0.030)),
+    )
+    assert np.all(np.isfinite(arrival)), arrival
+    assert closest > 0.25  # two circumradii: the bodies never touched
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(
+    reason="with circumradius inflation the 0.4 m gap is 0.15 m wide for a point robot; robot 2 "
+    "drifts while robot 1 passes and its field then leads round the 4 m wall end",
+    strict=False,
+)
+def test_paper_example_1_robust_mode_passes_the_gap() -> None:
+    arrival, closest = holonomic_rollout(
+        PanelConfig.robust(),
+        [(0.6, 1.5), (-0.6, 1.5), (0.0, 1.5)],
+        [(-0.6, -1.2), (0.6, -1.5), (0.0, -1.2)],
+        PAIR_WALLS,
+        steps=1500,
+    )
+    assert np.all(np.isfinite(arrival)), arrival
+    assert closest > 0.25
