@@ -366,7 +366,7 @@ _register(
         ),
         seeds=(0, 1, 2),
     ),
-    digest="63ce1cd7e9f46cfc",
+    digest="a3418ce092346521",
 )
 
 _register(

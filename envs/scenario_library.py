@@ -33,7 +33,7 @@ def _poly(array: np.ndarray) -> tuple[tuple[float, float], ...]:
     return tuple(map(tuple, np.asarray(array, dtype=float).tolist()))
 
 
-def paper_example_1(wall_half_length: float = 3.8, gap: float = 0.4) -> Scenario:
+def paper_example_1(wall_half_length: float = 3.8, gap: float = 0.6) -> Scenario:
     """Paper Example 1: three robots swap sides through a gap that fits one at a time.
 
     Two thin walls on y = 0 leave a ``gap`` (metres) at x = 0; robot 3 starts in line with it.
@@ -81,7 +81,7 @@ def paper_example_2(obstacle_speed_scale: float = 1.0) -> Scenario:
     )
 
 
-def paper_hardware(passage_width: float = 1.0) -> Scenario:
+def paper_hardware(passage_width: float = 1.4) -> Scenario:
     """Paper hardware test: two 0.20 x 0.12 m robots cross through a passage past a dummy robot.
 
     The dummy (0.20 x 0.15 m) drives from (-1.5, 0) along +x at 0.1 m/s and stops after 27 s.

@@ -33,6 +33,7 @@ from panelnav.planners.geometry import (
     nearest_points_on_panels,
     normalise_polygons,
     panel_arrays,
+    polygon_pair_distances,
     polygon_panels,
     split_segments,
     whole_edge_pieces,
@@ -74,6 +75,8 @@ _MODE_DEFAULTS: dict[str, dict[str, Any]] = {
         "symmetry_rel_tol": 0.03,
         "low_speed_hold_fraction": 0.25,
         "escape_from_inside": True,
+        "goal_proxy_margin_m": 0.05,
+        "yield_angle_deg": 60.0,
     },
     "paper": {
         "inflation": "half_largest_dimension",
@@ -87,6 +90,7 @@ _MODE_DEFAULTS: dict[str, dict[str, Any]] = {
         "symmetry_rel_tol": 0.0,
         "low_speed_hold_fraction": 0.0,
         "escape_from_inside": False,
+        "goal_proxy_margin_m": 0.0,
     },
 }
 
@@ -133,8 +137,9 @@ class PanelConfig:
     """Robots marked arrived do not count in ``u_max`` (robust); in paper mode they do, as the
     paper keeps every robot in the group."""
     hold_on_nonpositive_a_max: bool | None = None
-    """A robot whose field has ``a_max <= 0`` or whose goal is covered by another body holds
-    still for the cycle (robust; spec §3 fix 4)."""
+    """A robot whose field has ``a_max <= 0``, fails the convergence condition (also: a singular
+    system) or whose goal is covered by another body holds still for the cycle (robust; spec §3
+    fix 4)."""
     symmetry_rel_tol: float | None = None
     """Relative tolerance on ``|u|`` for the symmetry step (robust 0.03; paper 0: exact
     equality; spec §3 fix 5)."""
@@ -144,6 +149,19 @@ class PanelConfig:
     escape_from_inside: bool | None = None
     """A robot whose position lies inside another body moves towards the nearest point of its
     field's boundary (robust), where the field is meaningless."""
+    goal_proxy_margin_m: float | None = None
+    """When every driving robot would hold and some goals are covered by active robots' bodies
+    (swaps: each goal is another robot's start), those goals are moved this far outside the
+    covering body for the cycle, metres (robust 0.05; paper 0: off). See :func:`goal_proxies`."""
+    yield_angle_deg: float | None = None
+    """A robot whose field turns by more than this because a passage is blocked for now (by a
+    driving robot or a moving obstacle touching a static obstacle) waits instead, degrees
+    (robust 60; paper None: off). See ``PanelMethodPlanner._passage_yield``."""
+    wall_buffer_m: float = 0.03
+    """Arena walls are not panels (they would enclose the field); a robot's enclosing disc keeps
+    this gap to them, metres (see :func:`wall_limited_velocities`)."""
+    wall_taper_m: float = 0.15
+    """Within this distance of the buffer the speed towards a wall falls to 0, metres."""
     stagnation_speed_ratio: float = 1e-3
     """``|u| < stagnation_speed_ratio * U`` marks a stagnation point (paper §5)."""
     escape_speed_fraction: float = 0.2
@@ -183,13 +201,19 @@ class PanelConfig:
         ):
             if not isinstance(getattr(self, name), bool | np.bool_):
                 raise ValueError(f"{name} must be a bool, got {getattr(self, name)!r}")
-        for name in ("merge_gap_m", "arrival_radius_m", "symmetry_rel_tol"):
+        for name in ("merge_gap_m", "arrival_radius_m", "symmetry_rel_tol", "goal_proxy_margin_m"):
             check_non_negative(getattr(self, name), name)
         for name in ("low_speed_hold_fraction", "escape_speed_fraction"):
             value = check_non_negative(getattr(self, name), name)
             if value > 1.0:
                 raise ValueError(f"{name} must be in [0, 1], got {value!r}")
         check_non_negative(self.stagnation_speed_ratio, "stagnation_speed_ratio")
+        check_non_negative(self.wall_buffer_m, "wall_buffer_m")
+        check_positive(self.wall_taper_m, "wall_taper_m")
+        if self.yield_angle_deg is not None and not 0.0 < self.yield_angle_deg < 180.0:
+            raise ValueError(
+                f"yield_angle_deg must be in (0, 180) or None, got {self.yield_angle_deg!r}"
+            )
         if self.max_panel_length_m is not None:
             check_positive(self.max_panel_length_m, "max_panel_length_m")
         for name in ("local_neighbours", "local_goal_neighbours"):
@@ -1186,6 +1210,10 @@ class _Snapshot:
     robot_polygons: np.ndarray
     obstacles: tuple[np.ndarray, ...]
     dt: float
+    arena: tuple[float, float, float, float] | None
+    """Arena bounds when the arena is walled, else None."""
+    n_static: int
+    """The first ``n_static`` obstacles are static, the rest moving."""
 
 
 def _read_snapshot(snapshot: Any) -> _Snapshot:
@@ -1207,11 +1235,71 @@ def _read_snapshot(snapshot: Any) -> _Snapshot:
     polygons = _array(snapshot, "robot_polygons", (n, -1, 2))
     obstacles = tuple(
         polygon
-        for kind in ("static_polygons", "moving_polygons", "wall_polygons")
+        for kind in ("static_polygons", "moving_polygons")
         for polygon in normalise_polygons(list(getattr(snapshot, kind)), f"snapshot.{kind}")
     )
     dt = check_positive(snapshot.control_dt_s, "snapshot.control_dt_s")
-    return _Snapshot(positions, sizes, goals, max_speeds, active, arrived, polygons, obstacles, dt)
+    arena = None
+    if getattr(snapshot, "walled", False):
+        arena = tuple(float(b) for b in _array(snapshot, "arena", (4,)))
+    return _Snapshot(
+        positions,
+        sizes,
+        goals,
+        max_speeds,
+        active,
+        arrived,
+        polygons,
+        obstacles,
+        dt,
+        arena,
+        len(snapshot.static_polygons),
+    )
+
+
+def wall_limited_velocities(
+    velocities: np.ndarray,
+    positions: np.ndarray,
+    radii: np.ndarray,
+    arena: tuple[float, float, float, float],
+    max_speeds: np.ndarray,
+    buffer_m: float,
+    taper_m: float,
+) -> np.ndarray:
+    """Velocities whose component towards each arena wall is limited near it.
+
+    The arena's walls enclose every field, which breaks the flux argument behind ``a_max``
+    (all flow leaving the obstacles would have to end in the goal, but an enclosure's outer face
+    sends flow to infinity), so walls are not panels. Instead the speed towards a wall is
+    limited to ``max_speed * clip((gap - buffer) / taper, 0, 1)``, where ``gap`` is the distance
+    from the robot's enclosing disc to the wall: robots slide along walls, never into them.
+
+    Args:
+        velocities: (n, 2) planned velocities, world frame, m/s.
+        positions: (n, 2) robot centres, metres.
+        radii: (n,) radii of the robots' enclosing discs, metres.
+        arena: (x_min, y_min, x_max, y_max) wall faces, metres.
+        max_speeds: (n,) speed limits, m/s.
+        buffer_m: gap kept free, metres.
+        taper_m: distance over which the allowed approach speed falls to 0, metres.
+
+    Returns:
+        (n, 2) limited velocities.
+    """
+    x_min, y_min, x_max, y_max = arena
+    out = velocities.copy()
+    faces = (
+        (0, -1.0, positions[:, 0] - x_min),
+        (0, 1.0, x_max - positions[:, 0]),
+        (1, -1.0, positions[:, 1] - y_min),
+        (1, 1.0, y_max - positions[:, 1]),
+    )
+    for axis, sign, distance in faces:
+        gap = distance - radii
+        allowed = max_speeds * np.clip((gap - buffer_m) / taper_m, 0.0, 1.0)
+        towards = sign * out[:, axis]
+        out[:, axis] = np.where(towards > allowed, sign * allowed, out[:, axis])
+    return out
 
 
 def _array(snapshot: Any, name: str, shape: tuple[int, ...]) -> np.ndarray:
@@ -1265,7 +1353,7 @@ class PanelMethodPlanner:
         """The fields to solve this cycle and the (n_p,) snapshot index of each solved robot."""
         return self._build(_read_snapshot(snapshot))
 
-    def _build(self, snap: _Snapshot) -> tuple[FieldProblem, np.ndarray]:
+    def _build(self, snap: _Snapshot, proxies: bool = False) -> tuple[FieldProblem, np.ndarray]:
         cfg = self.config
         radius = self.inflation_radius(snap.sizes)
         bodies = inflate_polygons(snap.obstacles, radius, assume_normalised=True)
@@ -1283,12 +1371,25 @@ class PanelMethodPlanner:
         if cfg.merge_gap_m > 0:
             bodies, _ = grow_close_bodies(bodies, cfg.merge_gap_m, assume_normalised=True)
         solved = np.flatnonzero(snap.active | (snap.arrived & ~cfg.arrived_leave_u_max))
+        goals = snap.goals[solved]
+        self._goal_proxied = np.zeros(len(snap.positions), dtype=bool)
+        if proxies and cfg.goal_proxy_margin_m > 0:
+            goals, proxied = goal_proxies(
+                goals,
+                robot_body[solved],
+                bodies,
+                np.array(body_robot, dtype=int),
+                snap.active,
+                cfg.goal_proxy_margin_m,
+            )
+            self._goal_proxied[solved] = proxied
+        self._last_build = (bodies, np.array(body_robot, dtype=int), robot_body, solved, goals)
         problem = field_problem(
             bodies,
             np.array(body_robot, dtype=int),
             robot_body[solved],
             snap.positions[solved],
-            snap.goals[solved],
+            goals,
             cfg.uniform_speed,
             cfg.goal_strength,
             cfg.ratio,
@@ -1322,10 +1423,20 @@ class PanelMethodPlanner:
         Returns:
             Velocities (n, 2), world frame, m/s, and per-robot diagnostics.
         """
-        cfg = self.config
         snap = _read_snapshot(snapshot)
+        result = self._plan(snap, proxies=False)
+        if self.config.goal_proxy_margin_m > 0 and np.any(result.goal_covered & snap.active):
+            stuck = not np.any(np.hypot(*result.velocities.T)[snap.active] > 0)
+            if stuck:
+                result = self._plan(snap, proxies=True)
+        return result
+
+    def _plan(self, snap: _Snapshot, proxies: bool) -> PanelPlanResult:
+        """One cycle's plan; ``proxies``: move goals covered by active robots (see
+        :func:`goal_proxies`), done only when otherwise no robot would move."""
+        cfg = self.config
         n = len(snap.positions)
-        problem, solved = self._build(snap)
+        problem, solved = self._build(snap, proxies)
         batch = self.solve(problem)
         u = np.full((n, 2), np.nan)
         a_max = np.full(n, np.nan)
@@ -1350,11 +1461,16 @@ class PanelMethodPlanner:
         field_ok = np.isfinite(speed)
         held = np.zeros(n, dtype=bool)
         if cfg.hold_on_nonpositive_a_max:
-            held = moving & ~snapped & (~(a_max > 0) | goal_covered | ~field_ok)
+            held = moving & ~snapped & (~(a_max > 0) | goal_covered | ~field_ok | ~converged)
         escaped_inside = moving & ~snapped & ~held & inside & cfg.escape_from_inside
         stagnant = moving & ~snapped & ~held & ~escaped_inside & field_ok
         stagnant &= speed < cfg.stagnation_speed_ratio * cfg.uniform_speed
         normal = moving & ~snapped & ~held & ~escaped_inside & ~stagnant & field_ok
+        yielded = np.zeros(n, dtype=bool)
+        if cfg.yield_angle_deg is not None and np.any(normal):
+            yielded = self._passage_yield(snap, u, normal)
+            normal &= ~yielded
+            held |= yielded
         scale, symmetry_slowed = _symmetry_factors(speed, normal, cfg.symmetry_rel_tol)
 
         in_u_max = normal.copy()
@@ -1383,6 +1499,17 @@ class PanelMethodPlanner:
             velocities[escaping] = self._escape_velocities(
                 problem, solved, np.flatnonzero(escaping), escaped_inside, snap
             )
+        if snap.arena is not None:
+            radii = 0.5 * np.hypot(snap.sizes[:, 0], snap.sizes[:, 1])
+            velocities = wall_limited_velocities(
+                velocities,
+                snap.positions,
+                radii,
+                snap.arena,
+                v_max,
+                cfg.wall_buffer_m,
+                cfg.wall_taper_m,
+            )
         velocities[~snap.active] = 0.0
         diagnostics = {
             "a_max": a_max,
@@ -1397,8 +1524,68 @@ class PanelMethodPlanner:
             "escaped_inside": escaped_inside,
             "snapped": snapped,
             "goal_covered": goal_covered,
+            "goal_proxied": self._goal_proxied.copy(),
+            "yielded": yielded,
         }
         return PanelPlanResult(velocities=velocities, diagnostics=diagnostics)
+
+    def _passage_yield(self, snap: _Snapshot, u: np.ndarray, candidates: np.ndarray) -> np.ndarray:
+        """Robots that should wait because a passage on their way is blocked for now.
+
+        A driving robot or a moving obstacle whose inflated body touches a static obstacle's
+        closes the passage it is in, and every other field then routes round the obstacle, often
+        far away (paper Example 1: the second robot of the pair leaves for the end of the wall
+        while the first is in the gap). Each candidate's field is solved again without these
+        blocking bodies; where the two directions differ by more than ``yield_angle_deg`` the
+        robot yields (holds this cycle) instead of taking the detour. Blocking robots never
+        yield, so the passage always clears.
+        """
+        cfg = self.config
+        bodies, body_robot, robot_body, solved, goals = self._last_build
+        n_obstacles = len(snap.obstacles)
+        static = np.arange(min(snap.n_static, n_obstacles))
+        movers = [b for b in range(snap.n_static, n_obstacles)]
+        drivers = [b for b in range(n_obstacles, len(bodies)) if snap.active[body_robot[b]]]
+        transient = np.array(movers + drivers, dtype=int)
+        if len(transient) == 0 or len(static) == 0:
+            return np.zeros(len(u), dtype=bool)
+        pairs = np.array([(t, k) for t in transient for k in static], dtype=int)
+        touching = polygon_pair_distances(bodies, pairs) <= 0.0
+        blocking = np.unique(pairs[touching, 0])
+        if len(blocking) == 0:
+            return np.zeros(len(u), dtype=bool)
+        blocking_robots = body_robot[blocking]
+        keep = np.setdiff1d(np.arange(len(bodies)), blocking)
+        remap = np.full(len(bodies), -1)
+        remap[keep] = np.arange(len(keep))
+        asked = candidates[solved].copy()
+        asked &= ~np.isin(solved, blocking_robots[blocking_robots >= 0])
+        if not np.any(asked):
+            return np.zeros(len(u), dtype=bool)
+        own = robot_body[solved[asked]]
+        own = np.where(own >= 0, remap[np.maximum(own, 0)], -1)
+        problem = field_problem(
+            [bodies[b] for b in keep],
+            body_robot[keep],
+            own,
+            snap.positions[solved[asked]],
+            goals[asked],
+            cfg.uniform_speed,
+            cfg.goal_strength,
+            cfg.ratio,
+            union=cfg.union_panels,
+            max_panel_length=cfg.max_panel_length_m,
+            assume_normalised=True,
+        )
+        free = self.solve(problem).velocity
+        mine = u[solved[asked]]
+        cos = np.einsum("ij,ij->i", mine, free) / np.maximum(
+            np.hypot(*mine.T) * np.hypot(*free.T), 1e-300
+        )
+        detour = cos < math.cos(math.radians(cfg.yield_angle_deg))
+        result = np.zeros(len(u), dtype=bool)
+        result[solved[asked][detour]] = True
+        return result
 
     def _covered(
         self, problem: FieldProblem, solved: np.ndarray, n: int
@@ -1436,6 +1623,96 @@ class PanelMethodPlanner:
                 direction, norm = np.array([math.cos(angle), math.sin(angle)]), 1.0
             result[row] = speed[row] * direction / norm
         return result
+
+
+def goal_proxies(
+    goals: np.ndarray,
+    own_body: np.ndarray,
+    bodies: list[np.ndarray],
+    body_robot: np.ndarray,
+    active: np.ndarray,
+    margin_m: float,
+    max_moves: int = 4,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Move goals out of the bodies of active robots that stand on them (for this cycle).
+
+    A goal inside another robot's inflated body makes ``a_max <= 0`` (spec §3 fix 4); when that
+    robot is still driving (it will leave: circle swaps, corridor swaps), holding would
+    deadlock every robot whose goal is another's start. The sink is placed instead at the
+    nearest point of the covering body's boundary, ``margin_m`` outside it, until the body
+    leaves. Goals covered by obstacles or parked robots are left alone (the robot holds).
+
+    Args:
+        goals: (n_p, 2) goals of the solved fields, metres.
+        own_body: (n_p,) body index of each field's own robot (-1: none).
+        bodies: all inflated CCW bodies, metres.
+        body_robot: (B,) snapshot index of the robot each body represents, -1 for obstacles.
+        active: (n,) bool, which robots are still driving (snapshot order).
+        margin_m: distance outside the covering body, metres.
+        max_moves: moves tried when a proxy lands in a further body.
+
+    Returns:
+        (n_p, 2) goals to use and (n_p,) bool, which were moved.
+    """
+    goals = np.array(goals, dtype=float)
+    moved = np.zeros(len(goals), dtype=bool)
+    if not bodies or len(goals) == 0:
+        return goals, moved
+    for _ in range(max_moves):
+        pairs = containing_bodies(goals, bodies)
+        pairs = pairs[pairs[:, 1] != own_body[pairs[:, 0]]]
+        if len(pairs) == 0:
+            return goals, moved
+        covered = np.unique(pairs[:, 0])
+        movable = []
+        for k in covered:
+            covering = pairs[pairs[:, 0] == k, 1]
+            robots = body_robot[covering]
+            if np.all(robots >= 0) and np.all(active[robots]):
+                movable.append((k, int(covering[0])))
+        if not movable:
+            return goals, moved
+        all_starts = np.concatenate(bodies)
+        all_ends = np.concatenate([np.roll(b, -1, axis=0) for b in bodies])
+        for k, b in movable:
+            proxy = _proxy_point(goals[k], bodies[b], all_starts, all_ends, bodies, margin_m)
+            if not np.array_equal(proxy, goals[k]):
+                goals[k] = proxy
+                moved[k] = True
+    return goals, moved
+
+
+def _segment_distances(point: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> np.ndarray:
+    """Distances from ``point`` to each segment and the closest points: ((S,), (S, 2))."""
+    ab = ends - starts
+    t = np.clip(np.einsum("ij,ij->i", point - starts, ab) / np.einsum("ij,ij->i", ab, ab), 0, 1)
+    closest = starts + t[:, None] * ab
+    return np.hypot(*(closest - point).T), closest
+
+
+def _proxy_point(
+    goal: np.ndarray,
+    polygon: np.ndarray,
+    all_starts: np.ndarray,
+    all_ends: np.ndarray,
+    bodies: list[np.ndarray],
+    margin_m: float,
+) -> np.ndarray:
+    """The point ``margin_m`` outside the nearest usable edge of ``polygon``: outside every body
+    and at least ``margin_m / 2`` from every panel (a sink on a panel makes the system blow up).
+    Returns ``goal`` unchanged when no edge gives such a point."""
+    starts, ends = polygon, np.roll(polygon, -1, axis=0)
+    distance, closest = _segment_distances(goal, starts, ends)
+    for j in np.argsort(distance):
+        edge = ends[j] - starts[j]
+        outward = np.array([edge[1], -edge[0]]) / np.hypot(edge[0], edge[1])
+        candidate = closest[j] + margin_m * outward
+        if len(containing_bodies(candidate[None], bodies)):
+            continue
+        if np.min(_segment_distances(candidate, all_starts, all_ends)[0]) < 0.5 * margin_m:
+            continue
+        return candidate
+    return goal
 
 
 def field_coverage(problem: FieldProblem) -> tuple[np.ndarray, np.ndarray]:
