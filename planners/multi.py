@@ -1240,8 +1240,12 @@ def _read_snapshot(snapshot: Any) -> _Snapshot:
     )
     dt = check_positive(snapshot.control_dt_s, "snapshot.control_dt_s")
     arena = None
+    n_static = len(snapshot.static_polygons)
     if getattr(snapshot, "walled", False):
         arena = tuple(float(b) for b in _array(snapshot, "arena", (4,)))
+        extensions = wall_extensions(obstacles[:n_static], arena)
+        obstacles = (*obstacles[:n_static], *extensions, *obstacles[n_static:])
+        n_static += len(extensions)
     return _Snapshot(
         positions,
         sizes,
@@ -1253,8 +1257,60 @@ def _read_snapshot(snapshot: Any) -> _Snapshot:
         obstacles,
         dt,
         arena,
-        len(snapshot.static_polygons),
+        n_static,
     )
+
+
+def wall_extensions(
+    polygons: tuple[np.ndarray, ...],
+    arena: tuple[float, float, float, float],
+    depth_m: float = 1.5,
+    tolerance_m: float = 1e-6,
+) -> list[np.ndarray]:
+    """Boxes that continue obstacles touching an arena wall ``depth_m`` beyond it (CCW).
+
+    Walls are not panels (see :func:`wall_limited_velocities`), so without them the field
+    would route robots round an obstacle that closes off part of the arena (a corridor's side,
+    a door's wall) through the wall. Continuing every face that lies on a wall outwards makes
+    that route long and the open passage the one the flow takes.
+
+    Args:
+        polygons: static obstacles, CCW, metres.
+        arena: (x_min, y_min, x_max, y_max), metres.
+        depth_m: how far beyond the wall the extension reaches, metres.
+        tolerance_m: a vertex this close to a wall lies on it, metres.
+    """
+    x_min, y_min, x_max, y_max = arena
+    boxes = []
+    for polygon in polygons:
+        for axis, wall, outward in ((0, x_min, -1), (0, x_max, 1), (1, y_min, -1), (1, y_max, 1)):
+            on_wall = np.abs(polygon[:, axis] - wall) <= tolerance_m
+            if np.count_nonzero(on_wall) < 2:
+                continue
+            along = polygon[on_wall, 1 - axis]
+            low, high = float(along.min()), float(along.max())
+            if high - low <= tolerance_m:
+                continue
+            inner, outer = (
+                (wall - tolerance_m, wall + depth_m)
+                if outward > 0
+                else (wall - depth_m, wall + tolerance_m)
+            )
+            if axis == 0:
+                corners = [(inner, low), (outer, low), (outer, high), (inner, high)]
+            else:
+                corners = [(low, inner), (high, inner), (high, outer), (low, outer)]
+            box_ = np.array(corners, dtype=float)
+            if signed_area_ccw(box_) < 0:
+                box_ = box_[::-1]
+            boxes.append(box_)
+    return boxes
+
+
+def signed_area_ccw(polygon: np.ndarray) -> float:
+    """Shoelace area, m², positive for counter-clockwise vertices."""
+    x, y = polygon[:, 0], polygon[:, 1]
+    return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(np.roll(x, -1), y))
 
 
 def wall_limited_velocities(
