@@ -2,6 +2,7 @@
 
     panelnav run paper_example_1                    # animation, trajectory plot, metrics
     panelnav bench --suite standard --policies panel,orca,apf,straight --workers 4
+    panelnav bench --suite standard --backend ray --address auto   # on a Ray cluster
     panelnav scenarios                              # list; ``show NAME``; ``validate FILE``
     panelnav suites | panelnav policies             # what can be benchmarked
 
@@ -10,8 +11,8 @@ built, an error while running); 2 bad command-line arguments.
 
 Each subcommand is one ``add_<name>_parser(subparsers)`` function that adds its parser and
 sets ``func`` (called with the parsed namespace, returns the exit code); :data:`SUBCOMMANDS`
-lists them. Subcommands living in other modules (``panelnav train``) are registered in
-:data:`PLUGIN_SUBCOMMANDS` and imported only when run.
+lists them. Subcommands living in other modules (``panelnav train``, ``panelnav sweep``) are
+registered in :data:`PLUGIN_SUBCOMMANDS` and imported only when run.
 """
 
 from __future__ import annotations
@@ -258,6 +259,26 @@ def add_bench_parser(subparsers: Any) -> None:
     )
     p.add_argument("--workers", type=_positive_int, default=1, help="worker processes (default: 1)")
     p.add_argument(
+        "--backend",
+        choices=("serial", "process", "ray"),
+        default=None,
+        help="where episodes run: this process, --workers processes, or Ray tasks "
+        "(default: serial for one worker, process for more)",
+    )
+    p.add_argument(
+        "--address",
+        default=None,
+        metavar="auto|HOST:PORT",
+        help="ray: connect to this cluster (default: start a local Ray instance)",
+    )
+    p.add_argument(
+        "--batch-size",
+        type=_positive_int,
+        default=None,
+        metavar="N",
+        help="ray: episodes per Ray task (default: about four batches per cluster CPU)",
+    )
+    p.add_argument(
         "--out", type=Path, default=None, help="output directory (default: bench/<suite>)"
     )
     p.add_argument(
@@ -310,9 +331,19 @@ def cmd_bench(args: argparse.Namespace) -> int:
     if args.episodes_per_scenario is not None:
         suite = suite.first_seeds(args.episodes_per_scenario)
     out = args.out or Path("bench") / _safe(suite.name)
+    if args.backend != "ray" and (args.address is not None or args.batch_size is not None):
+        raise CommandError("--address and --batch-size need --backend ray")
+    if args.backend == "ray" and args.workers != 1:
+        raise CommandError("--workers: the ray backend uses the cluster's CPUs; drop --workers")
+    if args.backend == "ray" and importlib.util.find_spec("ray") is None:
+        raise CommandError("--backend ray needs Ray: pip install 'panelnav[ray]'")
+    if args.backend == "ray":
+        where = f"Ray at {args.address}" if args.address else "a local Ray instance"
+    else:
+        where = f"{args.workers} worker(s)"
     print(
         f"suite {suite.id}: {suite.n_episodes} episodes x {len(policies)} policies x "
-        f"{len(args.dynamics)} dynamics, {args.workers} worker(s)",
+        f"{len(args.dynamics)} dynamics, {where}",
         file=sys.stderr,
     )
     result = evaluate(
@@ -322,6 +353,9 @@ def cmd_bench(args: argparse.Namespace) -> int:
         workers=args.workers,
         progress=args.progress,
         env_options=_env_options(args),
+        backend=args.backend,
+        address=args.address,
+        batch_size=args.batch_size,
     )
     write_report(
         result,
@@ -509,6 +543,12 @@ PLUGIN_SUBCOMMANDS: list[PluginCommand] = [
         "panelnav.baselines.train_cli",
         "add_train_parser",
         "train a learned baseline with stable-baselines3 (see 'panelnav train --help')",
+    ),
+    PluginCommand(
+        "sweep",
+        "panelnav.baselines.sweep_cli",
+        "add_sweep_parser",
+        "training sweeps (seeds x variants x scenarios), locally or on Ray; resumable",
     ),
 ]
 """Subcommands contributed by other modules; one whose module is missing is not offered."""

@@ -58,6 +58,9 @@ from panelnav.planners.policy import Policy
 PolicySpec = str | Callable[[], Policy]
 """A registry name, a model path, or a picklable zero-argument policy factory."""
 
+BACKENDS = ("serial", "process", "ray")
+"""Where :func:`evaluate` runs episodes: this process, spawned processes, or Ray tasks."""
+
 
 @dataclass
 class EpisodeRecord:
@@ -393,6 +396,9 @@ def evaluate(
     progress: bool = True,
     env_options: dict[str, Any] | None = None,
     keep_logs: bool = True,
+    backend: str | None = None,
+    address: str | None = None,
+    batch_size: int | None = None,
 ) -> BenchmarkResult:
     """Score every policy on every episode of ``suite`` under every dynamics model.
 
@@ -406,12 +412,28 @@ def evaluate(
         env_options: extra ``nav_v0.parallel_env`` options (e.g. ``{"collision":
             "terminate"}``); ``scenario`` and ``dynamics`` are set by the harness.
         keep_logs: keep every episode's full trajectory in memory.
+        backend: ``serial`` (this process), ``process`` (``workers`` spawned processes) or
+            ``ray`` (batches of episodes as Ray tasks, see
+            :mod:`~panelnav.baselines.ray_backend`); default: ``serial`` for one worker,
+            ``process`` for more.
+        address: ``ray`` only: the cluster to connect to (``auto`` or ``HOST:PORT``); default:
+            a local Ray instance. An already initialised Ray session is used as it is.
+        batch_size: ``ray`` only: episodes per Ray task (default: a few batches per CPU).
 
     Returns:
-        The records in task order, whatever the number of workers.
+        The records in task order, whatever the backend and number of workers.
     """
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise ValueError(f"workers: expected an integer >= 1, got {workers!r}")
+    backend = backend or ("serial" if workers == 1 else "process")
+    if backend not in BACKENDS:
+        raise ValueError(f"backend: expected one of {', '.join(BACKENDS)}, got {backend!r}")
+    if backend == "serial" and workers != 1:
+        raise ValueError(f"workers: the serial backend runs in this process, got {workers}")
+    if backend == "ray" and workers != 1:
+        raise ValueError("workers: the ray backend uses the Ray cluster's CPUs; leave workers=1")
+    if backend != "ray" and (address is not None or batch_size is not None):
+        raise ValueError(f"address and batch_size are options of the ray backend, not {backend}")
     for key in ("scenario", "dynamics"):
         if env_options and key in env_options:
             raise ValueError(f"env_options: {key!r} is set by the harness")
@@ -421,8 +443,18 @@ def evaluate(
         if dyn not in DYNAMICS:
             raise ValueError(f"dynamics: expected one of {sorted(DYNAMICS)}, got {dyn!r}")
     tasks = make_tasks(policies, suite, dynamics, env_options, keep_log=keep_logs)
-    start = time.perf_counter()
-    records = list(_run_all(tasks, workers, progress, desc=f"{suite.id}"))
+    if backend == "ray":
+        from panelnav.baselines.ray_backend import ray_session, run_tasks
+
+        with ray_session(address):
+            # timed once connected: starting a local instance is not part of the run
+            start = time.perf_counter()
+            records = run_tasks(tasks, batch_size, progress=progress, desc=f"{suite.id}")
+            wall_time_s = time.perf_counter() - start
+    else:
+        start = time.perf_counter()
+        records = list(_run_all(tasks, workers, progress, desc=f"{suite.id}"))
+        wall_time_s = time.perf_counter() - start
     return BenchmarkResult(
         records=records,
         suite=suite,
@@ -430,7 +462,7 @@ def evaluate(
         policy_specs=list(policies),
         dynamics=list(dynamics),
         env_options=dict(env_options or {}),
-        wall_time_s=time.perf_counter() - start,
+        wall_time_s=wall_time_s,
     )
 
 
@@ -814,6 +846,7 @@ def write_animation(
 
 
 __all__ = [
+    "BACKENDS",
     "BenchmarkResult",
     "EpisodeRecord",
     "EpisodeTask",
