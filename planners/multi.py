@@ -157,6 +157,9 @@ class PanelConfig:
     """A robot whose field turns by more than this because a passage is blocked for now (by a
     driving robot or a moving obstacle touching a static obstacle) waits instead, degrees
     (robust 60; paper None: off). See ``PanelMethodPlanner._passage_yield``."""
+    wall_extension_m: float = 3.0
+    """Static obstacles touching an arena wall are continued this far beyond it, metres (see
+    :func:`wall_extensions`)."""
     wall_buffer_m: float = 0.03
     """Arena walls are not panels (they would enclose the field); a robot's enclosing disc keeps
     this gap to them, metres (see :func:`wall_limited_velocities`)."""
@@ -210,6 +213,7 @@ class PanelConfig:
         check_non_negative(self.stagnation_speed_ratio, "stagnation_speed_ratio")
         check_non_negative(self.wall_buffer_m, "wall_buffer_m")
         check_positive(self.wall_taper_m, "wall_taper_m")
+        check_positive(self.wall_extension_m, "wall_extension_m")
         if self.yield_angle_deg is not None and not 0.0 < self.yield_angle_deg < 180.0:
             raise ValueError(
                 f"yield_angle_deg must be in (0, 180) or None, got {self.yield_angle_deg!r}"
@@ -1216,7 +1220,7 @@ class _Snapshot:
     """The first ``n_static`` obstacles are static, the rest moving."""
 
 
-def _read_snapshot(snapshot: Any) -> _Snapshot:
+def _read_snapshot(snapshot: Any, wall_extension_m: float = 3.0) -> _Snapshot:
     """Validate the attributes the planner reads from a world snapshot."""
     positions = _array(snapshot, "positions", (-1, 2))
     n = len(positions)
@@ -1243,7 +1247,7 @@ def _read_snapshot(snapshot: Any) -> _Snapshot:
     n_static = len(snapshot.static_polygons)
     if getattr(snapshot, "walled", False):
         arena = tuple(float(b) for b in _array(snapshot, "arena", (4,)))
-        extensions = wall_extensions(obstacles[:n_static], arena)
+        extensions = wall_extensions(obstacles[:n_static], arena, wall_extension_m)
         obstacles = (*obstacles[:n_static], *extensions, *obstacles[n_static:])
         n_static += len(extensions)
     return _Snapshot(
@@ -1264,7 +1268,7 @@ def _read_snapshot(snapshot: Any) -> _Snapshot:
 def wall_extensions(
     polygons: tuple[np.ndarray, ...],
     arena: tuple[float, float, float, float],
-    depth_m: float = 1.5,
+    depth_m: float = 3.0,
     tolerance_m: float = 1e-6,
 ) -> list[np.ndarray]:
     """Boxes that continue obstacles touching an arena wall ``depth_m`` beyond it (CCW).
@@ -1479,7 +1483,7 @@ class PanelMethodPlanner:
         Returns:
             Velocities (n, 2), world frame, m/s, and per-robot diagnostics.
         """
-        snap = _read_snapshot(snapshot)
+        snap = _read_snapshot(snapshot, self.config.wall_extension_m)
         result = self._plan(snap, proxies=False)
         if self.config.goal_proxy_margin_m > 0 and np.any(result.goal_covered & snap.active):
             stuck = not np.any(np.hypot(*result.velocities.T)[snap.active] > 0)
