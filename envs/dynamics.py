@@ -33,7 +33,9 @@ class Holonomic:
         self, commands: np.ndarray, max_speeds: np.ndarray, max_turn_rates: np.ndarray
     ) -> np.ndarray:
         """Commands limited to the robots' speed: (n, 2) world-frame m/s."""
-        speed = np.linalg.norm(commands, axis=1)
+        speed = np.sqrt((commands * commands).sum(axis=1))
+        if not (speed > max_speeds).any():
+            return commands.copy()
         scale = np.where(speed > max_speeds, max_speeds / np.maximum(speed, 1e-12), 1.0)
         return commands * scale[:, None]
 
@@ -66,12 +68,8 @@ class Unicycle:
         self, commands: np.ndarray, max_speeds: np.ndarray, max_turn_rates: np.ndarray
     ) -> np.ndarray:
         """Commands limited to the robots' speed and turn rate: (n, 2) (m/s, rad/s)."""
-        return np.column_stack(
-            [
-                np.clip(commands[:, 0], -max_speeds, max_speeds),
-                np.clip(commands[:, 1], -max_turn_rates, max_turn_rates),
-            ]
-        )
+        limits = np.stack([max_speeds, max_turn_rates], axis=1)
+        return np.clip(commands, -limits, limits)
 
     def control_velocities(
         self, commands: np.ndarray, headings: np.ndarray

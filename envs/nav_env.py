@@ -21,19 +21,21 @@ from __future__ import annotations
 
 import inspect
 import math
-from typing import Any
+import warnings
+from typing import Any, ClassVar
 
 import numpy as np
 from gymnasium import spaces
+from pettingzoo import ParallelEnv
+
 from panelnav.envs.config import NavConfig
 from panelnav.envs.observations import ObservationBuilder
-from panelnav.envs.rewards import CONTACT_KINDS, reward_terms
+from panelnav.envs.rewards import CONTACT_KINDS, TERMS, reward_matrix
 from panelnav.envs.scenario import Scenario
 from panelnav.envs.scenario_library import BUILTINS, load_scenario
 from panelnav.envs.sensors import Lidar
 from panelnav.envs.snapshot import WorldSnapshot
 from panelnav.envs.world import World
-from pettingzoo import ParallelEnv
 
 ActionDict = dict[str, np.ndarray]
 
@@ -44,7 +46,7 @@ class NavParallelEnv(ParallelEnv):
     All keyword arguments are :class:`~panelnav.envs.config.NavConfig` fields.
     """
 
-    metadata = {
+    metadata: ClassVar[dict[str, Any]] = {
         "name": "panelnav_nav_v0",
         "render_modes": ["human", "rgb_array"],
         "render_fps": 10,
@@ -68,6 +70,9 @@ class NavParallelEnv(ParallelEnv):
         self._observation_spaces = {a: self._observer.space for a in self.possible_agents}
         self._state_space = self._make_state_space()
         self.agents: list[str] = []
+        self._live: set[str] = set()
+        n = len(self.possible_agents)
+        self._no_contact = np.zeros((len(CONTACT_KINDS), n), dtype=bool)
         self._renderer = None
         self.np_random = np.random.default_rng()
         self.metadata = {**self.metadata, "render_fps": round(1.0 / base.control_dt)}
@@ -142,9 +147,19 @@ class NavParallelEnv(ParallelEnv):
     def reset(
         self, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[dict[str, np.ndarray], dict[str, dict]]:
-        """Start an episode. ``seed`` seeds the env's one RNG (and the action spaces)."""
+        """Start an episode. ``seed`` seeds the env's one RNG (and the action spaces).
+
+        ``nav_v0`` defines no reset options; any given are reported with a warning (PettingZoo's
+        API test passes some) and have no effect.
+        """
+        if options is not None and not isinstance(options, dict):
+            raise TypeError(f"options: expected a dict or None, got {options!r}")
         if options:
-            raise ValueError(f"options: reset takes no options, got {sorted(options)}")
+            warnings.warn(
+                f"reset: nav_v0 has no reset options; ignoring {sorted(options)}",
+                UserWarning,
+                stacklevel=2,
+            )
         if seed is not None:
             self.np_random = np.random.default_rng(seed)
             for i, agent in enumerate(self.possible_agents):
@@ -157,6 +172,7 @@ class NavParallelEnv(ParallelEnv):
             scenario = self._base_scenario
         self._setup(scenario)
         self.agents = list(self.possible_agents)
+        self._live = set(self.agents)
         positions, headings, velocities, _ = self.world.robot_state()
         self._distances = np.linalg.norm(positions - self.world.goals, axis=1)
         self._trace = [positions.copy()]
@@ -178,17 +194,32 @@ class NavParallelEnv(ParallelEnv):
         )
 
     def _validate_actions(self, actions: ActionDict) -> np.ndarray:
+        """(n, 2) physical commands from an action dict (zeros for agents not live)."""
         if not isinstance(actions, dict):
             raise TypeError(f"actions: expected a dict agent -> action, got {type(actions)}")
-        live = set(self.agents)
+        agents = self.agents
+        if actions.keys() == self._live:
+            # Fast path: one array for all agents; any doubt goes to the per-agent checks below,
+            # which name the culprit.
+            try:
+                array = np.array([actions[a] for a in agents], dtype=float)
+            except (TypeError, ValueError):
+                array = None
+            if array is not None and array.shape == (len(agents), 2) and np.isfinite(array).all():
+                np.clip(array, -1.0, 1.0, out=array)
+                if len(agents) == len(self.possible_agents):
+                    return array * self._bounds
+                commands = np.zeros((len(self.possible_agents), 2))
+                commands[[self._index[a] for a in agents]] = array
+                return commands * self._bounds
         for agent in actions:
             if agent not in self._index:
                 raise ValueError(f"actions: unknown agent {agent!r}")
-            if agent not in live:
+            if agent not in self._live:
                 raise ValueError(
                     f"actions: agent {agent!r} is not active (it terminated or was truncated)"
                 )
-        missing = [a for a in self.agents if a not in actions]
+        missing = [a for a in agents if a not in actions]
         if missing:
             raise ValueError(f"actions: missing an action for {missing}")
         commands = np.zeros((len(self.possible_agents), 2))
@@ -204,6 +235,31 @@ class NavParallelEnv(ParallelEnv):
             commands[self._index[agent]] = np.clip(array, -1.0, 1.0)
         return commands * self._bounds
 
+    def _contact_lists(
+        self, contacts: list, new_contacts: list
+    ) -> tuple[np.ndarray, list[list[tuple[str, int]]], list[list[tuple[str, int]]]]:
+        """The (4, n) bool matrix of robots touching each contact kind (rows in
+        ``CONTACT_KINDS`` order), and per robot the (kind, other) pairs touched and begun this
+        step (a robot-robot contact is listed for both robots)."""
+        n = len(self.possible_agents)
+        touched: list[list[tuple[str, int]]] = [[] for _ in range(n)]
+        began: list[list[tuple[str, int]]] = [[] for _ in range(n)]
+        if not contacts:
+            return self._no_contact, touched, began
+        in_contact = np.zeros((len(CONTACT_KINDS), n), dtype=bool)
+        row = {kind: i for i, kind in enumerate(CONTACT_KINDS)}
+        for contact in contacts:
+            in_contact[row[contact.kind], contact.robot] = True
+            touched[contact.robot].append((contact.kind, contact.other))
+            if contact.kind == "robot":
+                in_contact[row["robot"], contact.other] = True
+                touched[contact.other].append(("robot", contact.robot))
+        for contact in new_contacts:
+            began[contact.robot].append((contact.kind, contact.other))
+            if contact.kind == "robot":
+                began[contact.other].append(("robot", contact.robot))
+        return in_contact, touched, began
+
     def step(self, actions: ActionDict) -> tuple[dict, dict, dict, dict, dict]:
         """Advance one control period; see the module docstring for the semantics."""
         if not self.agents:
@@ -213,26 +269,12 @@ class NavParallelEnv(ParallelEnv):
         active_before = world.active.copy()
         world.set_commands(commands)
         contacts = world.step()
-        new_contacts = world.new_contacts
         positions, headings, velocities, _ = world.robot_state()
-        distances = np.linalg.norm(positions - world.goals, axis=1)
-        n = len(self.possible_agents)
-        in_contact = {kind: np.zeros(n, dtype=bool) for kind in CONTACT_KINDS}
-        touched: list[list[tuple[str, int]]] = [[] for _ in range(n)]
-        began: list[list[tuple[str, int]]] = [[] for _ in range(n)]
-        for contact in contacts:
-            in_contact[contact.kind][contact.robot] = True
-            touched[contact.robot].append((contact.kind, contact.other))
-            if contact.kind == "robot":
-                in_contact["robot"][contact.other] = True
-                touched[contact.other].append(("robot", contact.robot))
-        for contact in new_contacts:
-            began[contact.robot].append((contact.kind, contact.other))
-            if contact.kind == "robot":
-                began[contact.other].append(("robot", contact.robot))
+        offsets = positions - world.goals
+        distances = np.sqrt((offsets * offsets).sum(axis=1))
+        in_contact, touched, began = self._contact_lists(contacts, world.new_contacts)
         arrived_now = active_before & (distances <= self.scenario.goal_tolerance)
-        collided = np.any(np.stack(list(in_contact.values())), axis=0) & active_before
-        terms = reward_terms(
+        terms = reward_matrix(
             self.config.reward_weights,
             self._distances,
             distances,
@@ -242,32 +284,40 @@ class NavParallelEnv(ParallelEnv):
             self.scenario.control_dt,
         )
         self._distances = distances
-        terminated = arrived_now.copy()
-        if self.config.collision == "terminate":
-            terminated |= collided
-        for i in np.flatnonzero(terminated):
-            world.deactivate(int(i), arrived=bool(arrived_now[i]))
+        terminated = arrived_now
+        if self.config.collision == "terminate" and contacts:
+            collided = in_contact.any(axis=0) & active_before
+            terminated = terminated | collided
+        for i in np.flatnonzero(terminated).tolist():
+            world.deactivate(i, arrived=bool(arrived_now[i]))
         truncate = world.time_s >= self.time_limit_s - 1e-9
         observations_all = self._observe(positions, headings, velocities)
-        self._trace.append(positions.copy())
+        self._trace.append(positions)
 
+        # Python lists: indexing them per agent is far cheaper than numpy scalars.
+        term_rows = terms.tolist()
+        terminated_list = terminated.tolist()
+        arrived_list = world.arrived.tolist()
+        distance_list = distances.tolist()
+        time_s = world.time_s
         observations, rewards, terminations, truncations, infos = {}, {}, {}, {}, {}
         for agent in self.agents:
             i = self._index[agent]
             observations[agent] = observations_all[i]
-            agent_terms = {name: float(values[i]) for name, values in terms.items()}
-            rewards[agent] = float(sum(agent_terms.values()))
-            terminations[agent] = bool(terminated[i])
-            truncations[agent] = bool(truncate and not terminated[i])
+            agent_terms = {name: row[i] for name, row in zip(TERMS, term_rows, strict=True)}
+            rewards[agent] = sum(agent_terms.values())
+            terminations[agent] = terminated_list[i]
+            truncations[agent] = truncate and not terminated_list[i]
             infos[agent] = {
                 "reward_terms": agent_terms,
                 "contacts": touched[i],
                 "new_contacts": began[i],
-                "distance_to_goal": float(distances[i]),
-                "arrived": bool(world.arrived[i]),
-                "time_s": world.time_s,
+                "distance_to_goal": distance_list[i],
+                "arrived": arrived_list[i],
+                "time_s": time_s,
             }
         self.agents = [a for a in self.agents if not (terminations[a] or truncations[a])]
+        self._live = set(self.agents)
         if self.render_mode == "human":
             self.render()
         return observations, rewards, terminations, truncations, infos

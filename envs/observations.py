@@ -23,6 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from gymnasium import spaces
+
 from panelnav.envs.sensors import Lidar, nearest_neighbours, segments_from_polygons
 from panelnav.envs.snapshot import rectangle_corners
 
@@ -86,6 +87,12 @@ class ObservationBuilder:
         self._static_owner = np.full(len(self._static_starts), -1)
         self._robot_owner = np.repeat(np.arange(n), 4)
         self._self_ids = np.arange(n)
+        # (n, 4, 2) robot corners relative to the centre in the body frame, counter-clockwise
+        # (the order of ``rectangle_corners``).
+        self._body_corners = rectangle_corners(np.zeros((n, 2)), np.zeros(n), sizes)
+        self._segment_layout: tuple[int, ...] | None = None
+        self._slices = self.layout.slices
+        self._neighbour_present = np.ones(n, dtype=bool)
         goal_bound = 2.0 * arena_diagonal
         speed_bound = 4.0 * float(np.max(max_speeds))
         low, high = self._bounds(goal_bound, speed_bound)
@@ -107,6 +114,43 @@ class ObservationBuilder:
         high[s["neighbours"]] = np.tile(per_slot_high, self.n_neighbours)
         return low, high
 
+    def _segments(
+        self, robot_corners: np.ndarray, moving_polygons: tuple[np.ndarray, ...]
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Every segment the lidar sees, (S, 2) starts and ends, and (S,) owners: static
+        obstacles and walls, moving obstacles, then the robots' bodies (4 edges each)."""
+        layout = tuple(len(p) for p in moving_polygons)
+        if layout != self._segment_layout:
+            # The vertex buffer's structure is fixed for an episode: build it once.
+            n_static = len(self._static_starts)
+            n_moving = sum(layout)
+            n_robot = robot_corners.size // 2
+            total = n_static + n_moving + n_robot
+            vertices = np.empty((total, 2))
+            vertices[:n_static] = self._static_starts
+            next_index = np.empty(total, dtype=np.intp)
+            offset = n_static
+            for count in (*layout, *([4] * (n_robot // 4))):
+                ring = np.arange(offset, offset + count)
+                next_index[offset : offset + count] = np.roll(ring, -1)
+                offset += count
+            ends = np.empty((total, 2))
+            ends[:n_static] = self._static_ends
+            self._vertices, self._ends, self._next_index = vertices, ends, next_index
+            self._moving_rows = slice(n_static, n_static + n_moving)
+            self._robot_rows = slice(n_static + n_moving, total)
+            self._owners = np.concatenate(
+                [self._static_owner, np.full(n_moving, -1), self._robot_owner]
+            )
+            self._segment_layout = layout
+        vertices, ends = self._vertices, self._ends
+        if moving_polygons:
+            vertices[self._moving_rows] = np.concatenate(moving_polygons)
+        vertices[self._robot_rows] = robot_corners.reshape(-1, 2)
+        dynamic = slice(self._moving_rows.start, None)
+        ends[dynamic] = vertices[self._next_index[dynamic]]
+        return vertices, ends, self._owners
+
     def build(
         self,
         positions: np.ndarray,
@@ -118,42 +162,37 @@ class ObservationBuilder:
         """(n, size) observations of every robot (rows of inactive robots are valid too)."""
         n = len(positions)
         cos, sin = np.cos(headings), np.sin(headings)
-
-        def to_robot_frame(vectors: np.ndarray) -> np.ndarray:
-            return np.column_stack(
-                [
-                    cos * vectors[:, 0] + sin * vectors[:, 1],
-                    -sin * vectors[:, 0] + cos * vectors[:, 1],
-                ]
-            )
-
-        robot_polygons = rectangle_corners(positions, headings, self.sizes)
-        robot_starts = robot_polygons.reshape(-1, 2)
-        robot_ends = np.roll(robot_polygons, -1, axis=1).reshape(-1, 2)
-        moving_starts, moving_ends = segments_from_polygons(moving_polygons)
-        starts = np.concatenate([self._static_starts, moving_starts, robot_starts])
-        ends = np.concatenate([self._static_ends, moving_ends, robot_ends])
-        owners = np.concatenate(
-            [self._static_owner, np.full(len(moving_starts), -1), self._robot_owner]
-        )
+        # to_robot[i] maps a world-frame row vector into robot i's frame (v @ to_robot[i]); its
+        # transpose maps the body frame back to the world.
+        to_robot = np.empty((n, 2, 2))
+        to_robot[:, 0, 0] = cos
+        to_robot[:, 1, 1] = cos
+        to_robot[:, 1, 0] = sin
+        np.negative(sin, out=to_robot[:, 0, 1])
+        corners = self._body_corners @ to_robot.transpose(0, 2, 1)
+        corners += positions[:, None, :]
+        starts, ends, owners = self._segments(corners, moving_polygons)
         ranges = self.lidar.scan(positions, headings, starts, ends, owners, self._self_ids)
         rel_pos, rel_vel, mask = nearest_neighbours(
             positions,
             velocities,
             headings,
-            np.ones(n, dtype=bool),
+            self._neighbour_present,
             self.n_neighbours,
             self.neighbour_range,
         )
-        neighbours = np.concatenate([rel_pos, rel_vel, mask[..., None].astype(float)], axis=2)
-        observation = np.concatenate(
-            [
-                to_robot_frame(goals - positions),
-                to_robot_frame(velocities),
-                np.column_stack([cos, sin]),
-                ranges,
-                neighbours.reshape(n, -1),
-            ],
-            axis=1,
-        )
-        return np.clip(observation, self.low, self.high).astype(np.float32)
+        s = self._slices
+        observation = np.empty((n, self.layout.size), dtype=np.float32)
+        own = np.empty((n, 2, 2))
+        np.subtract(goals, positions, out=own[:, 0])
+        own[:, 1] = velocities
+        observation[:, 0:4] = (own @ to_robot).reshape(n, 4)
+        observation[:, 4] = cos
+        observation[:, 5] = sin
+        observation[:, s["lidar"]] = ranges
+        neighbours = observation[:, s["neighbours"]].reshape(n, self.n_neighbours, 5)
+        neighbours[..., 0:2] = rel_pos
+        neighbours[..., 2:4] = rel_vel
+        neighbours[..., 4] = mask
+        # Rounding to float32 before clipping to float32 bounds gives the same result as after.
+        return np.clip(observation, self.low, self.high, out=observation)

@@ -60,36 +60,55 @@ class RewardWeights:
                 raise ValueError(f"reward_weights.{f.name}: must be finite, got {value!r}")
 
 
-def reward_terms(
+def reward_matrix(
     weights: RewardWeights,
     distance_before: np.ndarray,
     distance_after: np.ndarray,
     arrived_now: np.ndarray,
-    in_contact: dict[str, np.ndarray],
+    in_contact: np.ndarray,
     active: np.ndarray,
     control_dt_s: float,
-) -> dict[str, np.ndarray]:
-    """Every term for every robot for one step.
+) -> np.ndarray:
+    """Every term for every robot for one step, as one array.
 
     Args:
         weights: the term weights.
         distance_before: (n,) distance to goal at the start of the step, metres.
         distance_after: (n,) distance to goal at the end of the step, metres.
         arrived_now: (n,) bool, robots that arrived during this step.
-        in_contact: contact kind -> (n,) bool, robots touching that kind during the step.
+        in_contact: (4, n) bool, robots touching each kind of :data:`CONTACT_KINDS` (in that
+            order) during the step.
         active: (n,) bool, robots that were active during the step; others get 0 everywhere.
         control_dt_s: the step's duration, seconds.
 
     Returns:
-        term name -> (n,) float array.
+        (len(TERMS), n) float array, rows in :data:`TERMS` order.
     """
+    terms = np.empty((len(TERMS), len(active)))
     mask = active.astype(float)
-    terms = {
-        "progress": weights.progress * (distance_before - distance_after) * mask,
-        "arrival": weights.arrival * (arrived_now & active).astype(float),
-    }
-    for kind in CONTACT_KINDS:
-        weight = getattr(weights, f"collision_{kind}")
-        terms[f"collision_{kind}"] = weight * (in_contact[kind] & active).astype(float) + 0.0
-    terms["time"] = weights.time_per_s * control_dt_s * mask
+    np.subtract(distance_before, distance_after, out=terms[0])
+    terms[0] *= weights.progress
+    terms[0] *= mask
+    np.multiply(weights.arrival, arrived_now & active, out=terms[1])
+    collision_weights = np.array([getattr(weights, f"collision_{kind}") for kind in CONTACT_KINDS])
+    # ``+ 0.0`` turns the -0.0 of a negative weight times "no contact" into 0.0.
+    np.multiply(collision_weights[:, None], in_contact & active, out=terms[2:6])
+    terms[2:6] += 0.0
+    np.multiply(weights.time_per_s * control_dt_s, mask, out=terms[6])
     return terms
+
+
+def reward_terms(
+    weights: RewardWeights,
+    distance_before: np.ndarray,
+    distance_after: np.ndarray,
+    arrived_now: np.ndarray,
+    in_contact: np.ndarray,
+    active: np.ndarray,
+    control_dt_s: float,
+) -> dict[str, np.ndarray]:
+    """:func:`reward_matrix` as term name -> (n,) float array."""
+    matrix = reward_matrix(
+        weights, distance_before, distance_after, arrived_now, in_contact, active, control_dt_s
+    )
+    return dict(zip(TERMS, matrix, strict=True))

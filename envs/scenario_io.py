@@ -7,11 +7,13 @@ The format mirrors :class:`~panelnav.envs.scenario.Scenario` field for field (se
 from __future__ import annotations
 
 import math
+import re
 import tomllib
 from pathlib import Path
 from typing import Any
 
 import tomli_w
+
 from panelnav.envs.scenario import (
     Arena,
     ConstantVelocity,
@@ -108,14 +110,23 @@ def scenario_from_dict(data: dict[str, Any]) -> Scenario:
         for k in ("physics_dt", "control_dt", "time_limit", "goal_tolerance", "description")
         if k in data
     }
-    return Scenario(
-        name=data["name"],
-        arena=arena,
-        robots=robots,
-        static_obstacles=statics,
-        moving_obstacles=tuple(movers),
-        **options,
-    )
+    try:
+        return Scenario(
+            name=data["name"],
+            arena=arena,
+            robots=robots,
+            static_obstacles=statics,
+            moving_obstacles=tuple(movers),
+            **options,
+        )
+    except ScenarioError as error:
+        # A static obstacle is a bare vertex list in Python but a table in the file: point at
+        # the file's ``vertices`` key.
+        vertex = re.fullmatch(r"(static_obstacles\[\d+\])(\[.*)", error.path)
+        if vertex is None:
+            raise
+        message = str(error)[len(error.path) + 2 :]
+        raise ScenarioError(f"{vertex[1]}.vertices{vertex[2]}", message) from None
 
 
 def scenario_to_dict(scenario: Scenario) -> dict[str, Any]:

@@ -6,6 +6,9 @@ examples: the robot follows its command in free space and is stopped by contacts
 being pushed into them. Static obstacles and walls are static shapes; moving obstacles are
 kinematic bodies placed exactly on their script at every substep. Build a new world on every
 reset: a reused pymunk space keeps cached contact impulses and is not reproducible.
+
+Collision detection is discrete: two bodies can overlap by up to their closing speed times
+``physics_dt`` before the contact is seen and resolved (1 cm at 1 m/s with a 0.01 s step).
 """
 
 from __future__ import annotations
@@ -16,9 +19,10 @@ from dataclasses import dataclass
 import numpy as np
 import pymunk
 import pymunk.autogeometry
+
 from panelnav.envs.dynamics import Dynamics, make_dynamics
 from panelnav.envs.geometry import box, signed_area
-from panelnav.envs.scenario import Scenario
+from panelnav.envs.scenario import ConstantVelocity, Motion, Scenario
 from panelnav.envs.snapshot import WorldSnapshot, rectangle_corners
 
 ROBOT, STATIC, MOVING, WALL = 1, 2, 3, 4
@@ -39,8 +43,16 @@ MAX_ACCELERATION = 20.0
 MAX_ANGULAR_ACCELERATION = 200.0
 """Torque bound of the steering joint divided by the robot's moment of inertia, rad/s²."""
 
+PARKED_HOLD_FACTOR = 50.0
+"""A parked robot's joints hold it with this many times the drive's force bound."""
+
 COLLISION_SLOP_M = 0.001
 """Allowed penetration before pymunk pushes shapes apart, metres (pymunk's default is 0.1)."""
+
+
+_set_velocity = pymunk.Body.velocity.fset
+"""``Body.velocity``'s setter, called directly: the attribute route costs more than the work in
+the per-substep steering loop."""
 
 
 @dataclass(frozen=True)
@@ -89,6 +101,26 @@ def convex_parts(polygon: np.ndarray) -> list[np.ndarray]:
     return pieces
 
 
+def script_positions(motion: Motion, times_s: np.ndarray) -> np.ndarray:
+    """(k, 2) reference positions of a moving obstacle's script at (k,) times, metres.
+
+    Element for element the same arithmetic as ``motion.position(t)``, vectorised over time.
+    """
+    if isinstance(motion, ConstantVelocity):
+        moving = np.minimum(np.maximum(times_s, motion.start_time), motion.stop_time)
+        moving = moving - motion.start_time
+        return np.asarray(motion.start) + moving[:, None] * np.asarray(motion.velocity)
+    key_times = np.asarray(motion.times)
+    points = np.asarray(motion.points)
+    if motion.loop and len(key_times) > 1:
+        period = key_times[-1] - key_times[0]
+        wrapped = key_times[0] + (times_s - key_times[0]) % period
+        times_s = np.where(times_s > key_times[-1], wrapped, times_s)
+    return np.column_stack(
+        [np.interp(times_s, key_times, points[:, 0]), np.interp(times_s, key_times, points[:, 1])]
+    )
+
+
 class World:
     """A pymunk simulation of one scenario under one dynamics model.
 
@@ -105,16 +137,27 @@ class World:
         self.steps = 0
         self.active = np.ones(n, dtype=bool)
         self.arrived = np.zeros(n, dtype=bool)
+        self._any_inactive = False
         self.sizes = np.array([[r.length, r.width] for r in scenario.robots])
         self.goals = np.array([r.goal for r in scenario.robots], dtype=float)
         self.max_speeds = np.array([r.max_speed for r in scenario.robots])
         self.max_turn_rates = np.array([r.max_turn_rate for r in scenario.robots])
         self._commands = np.zeros((n, 2))
+        self._command_list = self._commands.tolist()
         self._contact_data: dict = {"touching": set(), "max_penetration": 0.0}
         self._previous_touching: set = set()
         self.space = self._build_space()
         self.static_polygons = tuple(np.asarray(p, dtype=float) for p in scenario.static_obstacles)
         self.wall_polygons = self._wall_polygons() if scenario.arena.walled else ()
+        self._moving_shapes = tuple(
+            np.asarray(m.shape, dtype=float) for m in scenario.moving_obstacles
+        )
+        self._no_movers = (np.zeros((0, 2)), np.zeros((0, 2)))
+        if scenario.moving_obstacles:
+            path = self._script_positions(0, 2)
+            self._moving_now = (path[:, 0], (path[:, 1] - path[:, 0]) / scenario.physics_dt)
+        else:
+            self._moving_now = self._no_movers
 
     # -- construction -------------------------------------------------------------------------
 
@@ -154,6 +197,7 @@ class World:
 
         self.robot_bodies: list[pymunk.Body] = []
         self.control_bodies: list[pymunk.Body] = []
+        self._drive_joints: list[list[pymunk.Constraint]] = []
         for index, robot in enumerate(scenario.robots):
             size = (robot.length, robot.width)
             if self.dynamics.locks_rotation:
@@ -175,14 +219,17 @@ class World:
             pivot.max_bias = 0.0  # velocity constraint only: no positional spring
             pivot.max_force = ROBOT_MASS_KG * MAX_ACCELERATION
             space.add(body, shape, control, pivot)
+            joints: list[pymunk.Constraint] = [pivot]
             if not self.dynamics.locks_rotation:
                 gear = pymunk.GearJoint(control, body, 0.0, 1.0)
                 gear.error_bias = 0.0
                 gear.max_bias = 2.0 * robot.max_turn_rate
                 gear.max_force = moment * MAX_ANGULAR_ACCELERATION
                 space.add(gear)
+                joints.append(gear)
             self.robot_bodies.append(body)
             self.control_bodies.append(control)
+            self._drive_joints.append(joints)
         return space
 
     @staticmethod
@@ -209,26 +256,48 @@ class World:
             raise ValueError(
                 f"commands: expected shape {self._commands.shape}, got {commands.shape}"
             )
-        if not np.all(np.isfinite(commands)):
+        if not np.isfinite(commands).all():
             raise ValueError(f"commands: must be finite, got {commands.tolist()}")
         clipped = self.dynamics.clip(commands, self.max_speeds, self.max_turn_rates)
-        clipped[~self.active] = 0.0
+        if self._any_inactive:
+            clipped[~self.active] = 0.0
         self._commands = clipped
-        if not self.dynamics.steers_per_substep:
-            self._apply_commands()
-
-    def _apply_commands(self) -> None:
-        headings = np.fromiter((b.angle for b in self.robot_bodies), float, len(self.robot_bodies))
+        self._command_list = clipped.tolist()
         if self.dynamics.steers_per_substep:
-            # Aim along the heading the body will have at the end of the substep, so that the
-            # velocity it reaches carries no sideways component at that instant.
-            headings = headings + self._commands[:, 1] * self.scenario.physics_dt
-        linear, angular = self.dynamics.control_velocities(self._commands, headings)
-        for control, v, w in zip(
-            self.control_bodies, linear.tolist(), angular.tolist(), strict=True
+            # The turn rate holds for the whole control period; only the drive direction is
+            # re-aimed at every substep (see ``_steer``).
+            for control, (_, turn_rate) in zip(
+                self.control_bodies, self._command_list, strict=True
+            ):
+                control.angular_velocity = turn_rate
+        else:
+            headings = np.array([body.angle for body in self.robot_bodies])
+            linear, angular = self.dynamics.control_velocities(clipped, headings)
+            for control, velocity, turn_rate in zip(
+                self.control_bodies, linear.tolist(), angular.tolist(), strict=True
+            ):
+                _set_velocity(control, velocity)
+                control.angular_velocity = turn_rate
+
+    def _steer(self, dt: float) -> None:
+        """Aim every unicycle's drive along the heading it will have at the end of the substep,
+        so that the velocity it reaches carries no sideways component at that instant."""
+        # Plain floats: for a handful of robots per substep this beats any numpy round trip.
+        cos, sin = math.cos, math.sin
+        for body, control, (speed, turn_rate) in zip(
+            self.robot_bodies, self.control_bodies, self._command_list, strict=True
         ):
-            control.velocity = v
-            control.angular_velocity = w
+            heading = body.angle + turn_rate * dt
+            _set_velocity(control, (speed * cos(heading), speed * sin(heading)))
+
+    def _script_positions(self, first_substep: int, count: int) -> np.ndarray:
+        """(m, count, 2) moving-obstacle reference positions at substeps ``first_substep`` ..
+        ``first_substep + count - 1`` (time = substep x physics_dt), exactly as their scripts
+        give them."""
+        times = (first_substep + np.arange(count)) * self.scenario.physics_dt
+        return np.stack(
+            [script_positions(m.motion, times) for m in self.scenario.moving_obstacles]
+        ).reshape(-1, count, 2)
 
     def step(self, n_substeps: int | None = None) -> list[Contact]:
         """Advance one control period (``scenario.substeps`` physics steps by default).
@@ -239,25 +308,51 @@ class World:
         substeps = self.scenario.substeps if n_substeps is None else n_substeps
         data = self._contact_data
         data["touching"] = set()
-        movers = self.scenario.moving_obstacles
-        for k in range(substeps):
-            if self.dynamics.steers_per_substep:
-                self._apply_commands()
-            t_next = (self.steps * self.scenario.substeps + k + 1) * dt
-            for body, mover in zip(self.moving_bodies, movers, strict=True):
-                target = mover.motion.position(t_next)
-                body.velocity = tuple((target - np.asarray(body.position)) / dt)
-            self.space.step(dt)
-            for body, mover in zip(self.moving_bodies, movers, strict=True):
-                body.position = tuple(mover.motion.position(t_next))
+        space = self.space
+        steer = self.dynamics.steers_per_substep
+        first = self.steps * self.scenario.substeps
+        movers = self.moving_bodies
+        if movers:
+            # Positions at the start, at the end of every substep, and one substep further (for
+            # the velocity reported at the end of the step).
+            path = self._script_positions(first, substeps + 2)
+            velocities = np.diff(path[:, : substeps + 1], axis=1) / dt
+            # Per substep: (body, velocity during it, position at its end) for every mover.
+            schedule = [
+                list(zip(movers, map(tuple, v), map(tuple, p), strict=True))
+                for v, p in zip(
+                    velocities.transpose(1, 0, 2).tolist(),
+                    path[:, 1:].transpose(1, 0, 2).tolist(),
+                    strict=False,
+                )
+            ]
+            for k in range(substeps):
+                if steer:
+                    self._steer(dt)
+                for body, velocity, _ in schedule[k]:
+                    body.velocity = velocity
+                space.step(dt)
+                for body, _, position in schedule[k]:
+                    body.position = position
+        else:
+            for _ in range(substeps):
+                if steer:
+                    self._steer(dt)
+                space.step(dt)
         self.steps += 1
         self.time_s = self.steps * self.scenario.control_dt
+        if movers:
+            self._moving_now = (
+                path[:, substeps],
+                (path[:, substeps + 1] - path[:, substeps]) / dt,
+            )
+        else:
+            self._moving_now = self._no_movers
         touching = sorted(data["touching"])
         contacts = [Contact(robot=a, kind=CONTACT_KINDS[k], other=b) for a, k, b in touching]
+        previous = self._previous_touching
         self.new_contacts = [
-            c
-            for c, key in zip(contacts, touching, strict=True)
-            if key not in self._previous_touching
+            c for c, key in zip(contacts, touching, strict=True) if key not in previous
         ]
         self._previous_touching = set(touching)
         return contacts
@@ -268,10 +363,19 @@ class World:
         return float(self._contact_data["max_penetration"])
 
     def deactivate(self, robot: int, arrived: bool) -> None:
-        """Stop driving ``robot``; it stays in the world as an obstacle (parked if ``arrived``)."""
+        """Stop driving ``robot``; it stays in the world as an obstacle (parked if ``arrived``).
+
+        Its joints then brake with ``PARKED_HOLD_FACTOR`` times the drive's force, so other robots
+        cannot shove it off its goal; a moving obstacle (kinematic, unstoppable) still can.
+        """
+        if self.active[robot]:
+            for joint in self._drive_joints[robot]:
+                joint.max_force *= PARKED_HOLD_FACTOR
         self.active[robot] = False
+        self._any_inactive = True
         self.arrived[robot] = arrived
         self._commands[robot] = 0.0
+        self._command_list[robot] = [0.0, 0.0]
         control = self.control_bodies[robot]
         control.velocity = (0.0, 0.0)
         control.angular_velocity = 0.0
@@ -280,27 +384,23 @@ class World:
 
     def robot_state(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Positions (n, 2), headings (n,), velocities (n, 2), angular velocities (n,)."""
-        bodies = self.robot_bodies
-        n = len(bodies)
-        flat = np.fromiter(
-            (c for b in bodies for c in (*b.position, b.angle, *b.velocity, b.angular_velocity)),
-            float,
-            6 * n,
-        ).reshape(n, 6)
+        values: list[float] = []
+        for body in self.robot_bodies:
+            values += (*body.position, body.angle, *body.velocity, body.angular_velocity)
+        flat = np.array(values).reshape(-1, 6)
         return flat[:, 0:2], flat[:, 2], flat[:, 3:5], flat[:, 5]
 
     def moving_state(self) -> tuple[tuple[np.ndarray, ...], np.ndarray]:
-        """Moving obstacles' current polygons and velocities (m, 2), world frame."""
-        movers = self.scenario.moving_obstacles
-        polygons = tuple(m.polygon(self.time_s) for m in movers)
-        dt = self.scenario.physics_dt
-        velocities = np.array(
-            [
-                (m.motion.position(self.time_s + dt) - m.motion.position(self.time_s)) / dt
-                for m in movers
-            ]
-        ).reshape(-1, 2)
-        return polygons, velocities
+        """Moving obstacles' current polygons (each (k, 2)) and velocities (m, 2), world frame.
+
+        The polygons are where the physics has them (their script at the current physics time);
+        a velocity is the script's mean velocity over the next physics substep.
+        """
+        positions, velocities = self._moving_now
+        polygons = tuple(
+            shape + position for shape, position in zip(self._moving_shapes, positions, strict=True)
+        )
+        return polygons, velocities.copy()
 
     def snapshot(self) -> WorldSnapshot:
         """A read-only copy of the whole world state (see :class:`WorldSnapshot`)."""
