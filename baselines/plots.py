@@ -8,10 +8,6 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-import matplotlib
-
-matplotlib.use("Agg")  # never needs a display; set before pyplot is imported
-
 import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.patches import Polygon as PolygonPatch
