@@ -2,8 +2,10 @@
 
 Run ``python -m panelnav.baselines.bench_env``. Both envs take uniform random actions drawn
 from one seeded numpy generator, run episodes of the same length (``--episode-steps``) and
-reset when an episode ends; the reset time is included. An agent-step is one agent's action
-in one ``step`` call. The figures are printed, never asserted: they depend on the machine.
+reset when an episode ends; the reset time is included. The envs of one agent count take
+turns in short rounds, so a change in the machine's load weighs on all of them alike. An
+agent-step is one agent's action in one ``step`` call. The figures are printed, never asserted:
+they depend on the machine.
 
 Our env simulates rigid bodies (pymunk, 10 physics substeps per step) and a 32-ray lidar
 against every wall, obstacle and robot edge; MPE integrates point masses and observes positions.
@@ -33,7 +35,7 @@ class Args:
     episode_steps: int = 100
     """Steps per episode for both envs (our time limit and MPE's ``max_cycles``)."""
     seconds: float = 3.0
-    """Wall-clock time spent on each configuration, seconds (after a warm-up episode)."""
+    """Wall-clock time spent on each env, seconds (after a warm-up episode), in turns."""
     seed: int = 0
     """Seed of the action generator and of every reset."""
 
@@ -58,22 +60,25 @@ def _parse_args() -> Args:
     )
 
 
-def agent_steps_per_second(
-    make_env: Callable[[], Any], seconds: float, seed: int
-) -> tuple[float, int]:
-    """Random-action agent-steps per second of a PettingZoo ParallelEnv, and the count timed.
+class _Runner:
+    """One env stepped with seeded uniform random actions, resetting at each episode's end."""
 
-    One warm-up episode runs first (imports, caches); then episodes run until ``seconds`` of
-    wall time have passed, resets included.
-    """
-    env = make_env()
-    rng = np.random.default_rng(seed)
-    agents = env.possible_agents
-    lows = {a: env.action_space(a).low for a in agents}
-    highs = {a: env.action_space(a).high for a in agents}
+    def __init__(self, make_env: Callable[[], Any], seed: int) -> None:
+        self.env = make_env()
+        self.rng = np.random.default_rng(seed)
+        self.seed = seed
+        agents = self.env.possible_agents
+        self.lows = {a: self.env.action_space(a).low for a in agents}
+        self.highs = {a: self.env.action_space(a).high for a in agents}
+        self.episodes = 0
+        self.agent_steps = 0
+        self.seconds = 0.0
 
-    def run_episode(episode_seed: int) -> int:
-        env.reset(seed=episode_seed)
+    def run_episode(self) -> int:
+        """One whole episode; returns its agent-steps."""
+        env, rng, lows, highs = self.env, self.rng, self.lows, self.highs
+        env.reset(seed=self.seed + self.episodes)
+        self.episodes += 1
         count = 0
         while env.agents:
             actions = {a: rng.uniform(lows[a], highs[a]).astype(np.float32) for a in env.agents}
@@ -81,18 +86,40 @@ def agent_steps_per_second(
             env.step(actions)
         return count
 
-    run_episode(seed)
-    total = 0
-    episode = 1
-    start = time.perf_counter()
-    while True:
-        total += run_episode(seed + episode)
-        episode += 1
-        elapsed = time.perf_counter() - start
-        if elapsed >= seconds:
-            break
-    env.close()
-    return total / elapsed, total
+    def run_for(self, seconds: float) -> None:
+        """Whole episodes until ``seconds`` of wall time have passed; counted and timed."""
+        start = time.perf_counter()
+        while True:
+            self.agent_steps += self.run_episode()
+            elapsed = time.perf_counter() - start
+            if elapsed >= seconds:
+                break
+        self.seconds += elapsed
+
+    @property
+    def rate(self) -> float:
+        """Agent-steps per second so far."""
+        return self.agent_steps / self.seconds
+
+
+def agent_steps_per_second(
+    makers: dict[str, Callable[[], Any]], seconds: float, seed: int, rounds: int = 6
+) -> dict[str, float]:
+    """Random-action agent-steps per second of several PettingZoo ParallelEnvs.
+
+    Each env first runs one untimed warm-up episode; then the envs take turns, ``rounds``
+    times, for ``seconds / rounds`` of wall time each (whole episodes, resets included), so a
+    change in the machine's load during the run weighs on all of them alike.
+    """
+    runners = {name: _Runner(make, seed) for name, make in makers.items()}
+    for runner in runners.values():
+        runner.run_episode()
+    for _ in range(rounds):
+        for runner in runners.values():
+            runner.run_for(seconds / rounds)
+    for runner in runners.values():
+        runner.env.close()
+    return {name: runner.rate for name, runner in runners.items()}
 
 
 def _make_nav(n: int, dynamics: str, args: Args) -> Callable[[], Any]:
@@ -128,10 +155,11 @@ def main() -> None:
     args = _parse_args()
     rows = []
     for n in args.agent_counts:
-        mpe_rate, _ = agent_steps_per_second(_make_mpe(n, args), args.seconds, args.seed)
+        makers = {"mpe": _make_mpe(n, args)}
+        makers.update({dynamics: _make_nav(n, dynamics, args) for dynamics in args.dynamics})
+        rates = agent_steps_per_second(makers, args.seconds * len(makers), args.seed)
         for dynamics in args.dynamics:
-            rate, _ = agent_steps_per_second(_make_nav(n, dynamics, args), args.seconds, args.seed)
-            rows.append((n, dynamics, rate, mpe_rate))
+            rows.append((n, dynamics, rates[dynamics], rates["mpe"]))
     print(
         f"agent-steps/s, random actions, {args.lidar_rays}-ray lidar, "
         f"{args.episode_steps}-step episodes (resets included)"

@@ -38,6 +38,7 @@ VARIANT_RUNS = {
     "ppo": ("clutter4_ppo", "model.zip"),
     "bc": ("clutter4_bc_ppo", "bc_model.zip"),
     "bc_ppo": ("clutter4_bc_ppo", "model.zip"),
+    "bc_current_panel": ("clutter4_bc_fixed_panel", "model.zip"),
     "residual": ("clutter4_residual", "model.zip"),
 }
 """Table label -> (run directory under ``--runs``, model file)."""
@@ -114,7 +115,7 @@ def main(argv: list[str] | None = None) -> None:
     )
     parser.add_argument(
         "--learned",
-        default=",".join(VARIANT_RUNS),
+        default="ppo,bc,bc_ppo,residual",
         help=f"comma-separated variants among {', '.join(VARIANT_RUNS)}",
     )
     parser.add_argument("--group", default="all", help="name of this run's rows file")

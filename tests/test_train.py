@@ -429,10 +429,13 @@ class _InMemory:
         return dict(zip(env.agents, actions, strict=True))
 
 
-def _bc_and_untrained(tmp_path: Path, expert: str, options: dict, **bc: Any) -> tuple[Any, Any]:
+def _bc_and_untrained(
+    tmp_path: Path, expert: str, options: dict, net_arch: tuple[int, ...] = (64, 64), **bc: Any
+) -> tuple[Any, Any]:
     base = dict(
         **options,
         expert=expert,
+        net_arch=net_arch,
         n_slots=1,
         batch_size=128,
         progress_bar=False,
@@ -463,9 +466,9 @@ def test_behaviour_cloning_generalises_to_held_out_layouts(tmp_path: Path) -> No
     """Scripted straight-to-goal demonstrations on random single-robot layouts; the clone is
     judged on layouts it never saw, against the same network untrained."""
     cloned, untrained = _bc_and_untrained(
-        tmp_path, "straight", OPEN_ARENA_RANDOM, demo_episodes=40, bc_epochs=40
+        tmp_path, "straight", OPEN_ARENA_RANDOM, demo_episodes=80, bc_epochs=60, net_arch=(128, 128)
     )
-    held_out = range(10_000, 10_012)
+    held_out = range(10_000, 10_020)
     cloned_metrics = _evaluate(cloned, OPEN_ARENA_RANDOM, held_out)
     untrained_metrics = _evaluate(untrained, OPEN_ARENA_RANDOM, held_out)
     assert _mean(cloned_metrics, "success") >= 0.8
