@@ -7,10 +7,11 @@ any, are driven by ``others_policy`` (default: they hold still, as obstacles).
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any
+from typing import Any, ClassVar
 
 import gymnasium as gym
 import numpy as np
+
 from panelnav.envs.nav_env import NavParallelEnv
 
 OthersPolicy = Callable[[NavParallelEnv, list[str]], dict[str, np.ndarray]]
@@ -35,7 +36,7 @@ class SingleRobotNavEnv(gym.Env):
     robot's info from the parallel env.
     """
 
-    metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 10}
+    metadata: ClassVar[dict] = {"render_modes": ["human", "rgb_array"], "render_fps": 10}
 
     def __init__(
         self, agent: int = 0, others_policy: OthersPolicy | None = None, **options: Any

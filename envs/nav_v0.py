@@ -8,8 +8,9 @@ from __future__ import annotations
 
 from typing import Any
 
-from panelnav.envs.nav_env import NavParallelEnv
 from pettingzoo.utils.conversions import parallel_to_aec
+
+from panelnav.envs.nav_env import NavParallelEnv
 
 raw_env = NavParallelEnv
 

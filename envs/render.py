@@ -8,6 +8,7 @@ colour), traces of the episode so far, and optionally lidar rays.
 from __future__ import annotations
 
 import numpy as np
+
 from panelnav.envs.snapshot import WorldSnapshot
 
 _BACKGROUND = (250, 250, 248)
@@ -61,7 +62,7 @@ class Renderer:
         self.view = (x0 - margin, y0 - margin, x1 + margin, y1 + margin)
         self.scale = width_px / (self.view[2] - self.view[0])
         self.width = int(width_px)
-        self.height = int(round((self.view[3] - self.view[1]) * self.scale))
+        self.height = round((self.view[3] - self.view[1]) * self.scale)
         self.human = human
         self.fps = fps
         self._window = None

@@ -14,6 +14,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+
 from panelnav.envs import geometry
 from panelnav.envs.snapshot import rectangle_corners
 

@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
 from panelnav.envs.clutter import random_clutter
 from panelnav.envs.geometry import box
 from panelnav.envs.scenario import (

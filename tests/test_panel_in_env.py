@@ -55,9 +55,10 @@ def test_panel_method_solves_the_paper_scenarios_without_contact(scenario, dynam
     env, arrivals, contacts, unconverged, followed = run_panel(scenario, dynamics)
     n = len(env.unwrapped.possible_agents)
     paper = PAPER_ARRIVALS_S[scenario]
-    print(f"\n{scenario} ({dynamics}): arrivals (ours / paper) ", {
-        a: (round(t, 1), paper.get(a)) for a, t in sorted(arrivals.items())
-    })
+    print(
+        f"\n{scenario} ({dynamics}): arrivals (ours / paper) ",
+        {a: (round(t, 1), paper.get(a)) for a, t in sorted(arrivals.items())},
+    )
     assert len(arrivals) == n, f"only {sorted(arrivals)} arrived"
     assert max(arrivals.values()) <= env.unwrapped.time_limit_s
     assert contacts == []
