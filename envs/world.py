@@ -299,13 +299,13 @@ class World:
             [script_positions(m.motion, times) for m in self.scenario.moving_obstacles]
         ).reshape(-1, count, 2)
 
-    def step(self, n_substeps: int | None = None) -> list[Contact]:
-        """Advance one control period (``scenario.substeps`` physics steps by default).
+    def step(self) -> list[Contact]:
+        """Advance one control period (``scenario.substeps`` physics steps).
 
         Returns the contacts that held at any substep of this period, each touching pair once.
         """
         dt = self.scenario.physics_dt
-        substeps = self.scenario.substeps if n_substeps is None else n_substeps
+        substeps = self.scenario.substeps
         data = self._contact_data
         data["touching"] = set()
         space = self.space
