@@ -77,6 +77,7 @@ _MODE_DEFAULTS: dict[str, dict[str, Any]] = {
         "escape_from_inside": True,
         "goal_proxy_margin_m": 0.05,
         "yield_angle_deg": 60.0,
+        "moving_lookahead_s": 1.0,
     },
     "paper": {
         "inflation": "half_largest_dimension",
@@ -91,6 +92,7 @@ _MODE_DEFAULTS: dict[str, dict[str, Any]] = {
         "low_speed_hold_fraction": 0.0,
         "escape_from_inside": False,
         "goal_proxy_margin_m": 0.0,
+        "moving_lookahead_s": 0.0,
     },
 }
 
@@ -157,6 +159,10 @@ class PanelConfig:
     """A robot whose field turns by more than this because a passage is blocked for now (by a
     driving robot or a moving obstacle touching a static obstacle) waits instead, degrees
     (robust 60; paper None: off). See ``PanelMethodPlanner._passage_yield``."""
+    moving_lookahead_s: float | None = None
+    """A moving obstacle is the region it sweeps over this many seconds at its current
+    velocity (robust 1.0; paper 0: its current polygon). A robot inside that region escapes
+    from it, so a waiting robot steps aside."""
     wall_extension_m: float = 3.0
     """Static obstacles touching an arena wall are continued this far beyond it, metres (see
     :func:`wall_extensions`)."""
@@ -204,7 +210,13 @@ class PanelConfig:
         ):
             if not isinstance(getattr(self, name), bool | np.bool_):
                 raise ValueError(f"{name} must be a bool, got {getattr(self, name)!r}")
-        for name in ("merge_gap_m", "arrival_radius_m", "symmetry_rel_tol", "goal_proxy_margin_m"):
+        for name in (
+            "merge_gap_m",
+            "arrival_radius_m",
+            "symmetry_rel_tol",
+            "goal_proxy_margin_m",
+            "moving_lookahead_s",
+        ):
             check_non_negative(getattr(self, name), name)
         for name in ("low_speed_hold_fraction", "escape_speed_fraction"):
             value = check_non_negative(getattr(self, name), name)
@@ -1220,7 +1232,9 @@ class _Snapshot:
     """The first ``n_static`` obstacles are static, the rest moving."""
 
 
-def _read_snapshot(snapshot: Any, wall_extension_m: float = 3.0) -> _Snapshot:
+def _read_snapshot(
+    snapshot: Any, wall_extension_m: float = 3.0, lookahead_s: float = 0.0
+) -> _Snapshot:
     """Validate the attributes the planner reads from a world snapshot."""
     positions = _array(snapshot, "positions", (-1, 2))
     n = len(positions)
@@ -1237,11 +1251,14 @@ def _read_snapshot(snapshot: Any, wall_extension_m: float = 3.0) -> _Snapshot:
         if value.shape != (n,):
             raise ValueError(f"snapshot.{name} must have shape ({n},), got {value.shape}")
     polygons = _array(snapshot, "robot_polygons", (n, -1, 2))
-    obstacles = tuple(
-        polygon
-        for kind in ("static_polygons", "moving_polygons")
-        for polygon in normalise_polygons(list(getattr(snapshot, kind)), f"snapshot.{kind}")
-    )
+    statics = normalise_polygons(list(snapshot.static_polygons), "snapshot.static_polygons")
+    movers = normalise_polygons(list(snapshot.moving_polygons), "snapshot.moving_polygons")
+    if lookahead_s > 0 and movers:
+        velocities = _array(snapshot, "moving_velocities", (len(movers), 2))
+        movers = [
+            swept_polygon(p, v * lookahead_s) for p, v in zip(movers, velocities, strict=True)
+        ]
+    obstacles = (*statics, *movers)
     dt = check_positive(snapshot.control_dt_s, "snapshot.control_dt_s")
     arena = None
     n_static = len(snapshot.static_polygons)
@@ -1263,6 +1280,16 @@ def _read_snapshot(snapshot: Any, wall_extension_m: float = 3.0) -> _Snapshot:
         arena,
         n_static,
     )
+
+
+def swept_polygon(polygon: np.ndarray, displacement: np.ndarray) -> np.ndarray:
+    """Convex hull (CCW) of a polygon and its copy moved by ``displacement`` (metres): the
+    region a translating obstacle covers over the look-ahead."""
+    if float(np.hypot(*displacement)) < 1e-9:
+        return polygon
+    points = np.vstack([polygon, polygon + displacement])
+    hull = scipy.spatial.ConvexHull(points)
+    return points[hull.vertices]  # scipy orders 2-D hull vertices counter-clockwise
 
 
 def wall_extensions(
@@ -1483,7 +1510,9 @@ class PanelMethodPlanner:
         Returns:
             Velocities (n, 2), world frame, m/s, and per-robot diagnostics.
         """
-        snap = _read_snapshot(snapshot, self.config.wall_extension_m)
+        snap = _read_snapshot(
+            snapshot, self.config.wall_extension_m, self.config.moving_lookahead_s
+        )
         result = self._plan(snap, proxies=False)
         if self.config.goal_proxy_margin_m > 0 and np.any(result.goal_covered & snap.active):
             stuck = not np.any(np.hypot(*result.velocities.T)[snap.active] > 0)
