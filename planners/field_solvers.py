@@ -1,0 +1,418 @@
+"""Exact batched field solvers: a dense solve per robot, and one inverse with block removal.
+
+Robot k's system is the all-panel matrix with its own rows and columns removed and the panels
+only its body covered bordered on (spec §4). World frame, metres, seconds.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.linalg
+import scipy.spatial
+
+from panelnav.planners.fields import (
+    FieldBatch,
+    FieldProblem,
+    RobotPanelSets,
+    _free_velocity_batch,
+    _no_panel_batch,
+    robot_panel_sets,
+)
+from panelnav.planners.geometry import (
+    PanelArrays,
+    panel_arrays,
+)
+from panelnav.planners.panel import (
+    budget_terms,
+    cross_influence_matrix,
+    influence_matrix,
+    paired_velocity_influence,
+    solve_strengths,
+    unit_velocity_influence,
+)
+from panelnav.planners.panel_config import ConditionEstimate
+
+# ---------------------------------------------------------------------------------------------
+# Reference: a dense solve per robot
+# ---------------------------------------------------------------------------------------------
+
+
+def solve_fields_naive(problem: FieldProblem) -> FieldBatch:
+    """Every robot's field built and solved on its own (dense LU per robot).
+
+    The reference for :func:`solve_fields_block`: same panels, O(n m³) work.
+    """
+    sets = robot_panel_sets(problem)
+    n = problem.n_fields
+    velocity = np.zeros((n, 2))
+    a_max, a, omega, condition = (np.zeros(n) for _ in range(4))
+    n_panels = np.zeros(n, dtype=int)
+    alphas = problem.alphas
+    for k in range(n):
+        panels = sets.panels_of(k)
+        goal = problem.goals[k]
+        free_at_panels = _free_velocity_batch(
+            panels.midpoints[None],
+            goal[None],
+            alphas[k : k + 1],
+            problem.uniform_speed,
+            problem.goal_strength,
+        )[0]
+        normal_free = np.einsum("ij,ij->i", free_at_panels, panels.normals)
+        matrix = influence_matrix(panels) if panels.count else np.zeros((0, 0))
+        solution = solve_strengths(
+            matrix, normal_free, panels.lengths, problem.goal_strength, problem.ratio
+        )
+        point = problem.positions[k : k + 1]
+        u = _free_velocity_batch(
+            point, goal[None], alphas[k : k + 1], problem.uniform_speed, problem.goal_strength
+        )[0]
+        if panels.count:
+            influence = unit_velocity_influence(point, panels.starts, panels.ends)[0]
+            u = u + influence.T @ solution.strengths
+        velocity[k] = u
+        a_max[k], a[k] = solution.a_max, solution.a
+        omega[k] = solution.total_source_strength
+        condition[k] = solution.condition_number
+        n_panels[k] = panels.count
+    return FieldBatch(velocity, a_max, a, omega, condition, n_panels)
+
+
+# ---------------------------------------------------------------------------------------------
+# Exact and fast: one factorisation, block removal, bordering
+# ---------------------------------------------------------------------------------------------
+
+
+def _padded_groups(owner: np.ndarray, n_groups: int) -> tuple[np.ndarray, np.ndarray]:
+    """Indices of the items of each group, padded: ``(index (G, w), mask (G, w))``."""
+    valid = np.flatnonzero(owner >= 0)
+    order = valid[np.argsort(owner[valid], kind="stable")]
+    counts = np.bincount(owner[valid], minlength=n_groups)
+    width = max(int(counts.max()) if len(counts) else 0, 1)
+    rank = np.arange(len(order)) - np.repeat(np.cumsum(counts) - counts, counts)
+    index = np.zeros((n_groups, width), dtype=int)
+    mask = np.zeros((n_groups, width), dtype=bool)
+    index[owner[order], rank] = order
+    mask[owner[order], rank] = True
+    return index, mask
+
+
+def _padded_inverse(blocks: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """Inverses of (G, w, w) blocks whose rows/columns outside ``mask`` are replaced by identity."""
+    pair = mask[:, :, None] & mask[:, None, :]
+    eye = np.eye(blocks.shape[-1], dtype=bool)[None]
+    filled = np.where(pair, blocks, np.where(eye, 1.0, 0.0))
+    return np.linalg.inv(filled)
+
+
+class _RemovedBlockSolver:
+    """Solves ``J_k x = f`` for every robot k, where ``J_k`` is the full matrix ``M`` with robot
+    k's own rows and columns removed and its exposed panels bordered on.
+
+    With ``M⁻¹`` partitioned into kept/removed blocks ``[[P, Q], [R, S]]`` the kept block's
+    inverse is ``P - Q S⁻¹ R`` (spec §4); exposed panels are added by a Schur complement.
+    """
+
+    def __init__(
+        self,
+        inverse: np.ndarray,
+        own_index: np.ndarray,
+        own_mask: np.ndarray,
+        border_cols: np.ndarray,
+        border_rows: np.ndarray,
+        border_diag: np.ndarray,
+        exposed_index: np.ndarray,
+        exposed_mask: np.ndarray,
+        exposed_owner: np.ndarray,
+    ) -> None:
+        self.inverse = inverse
+        self.inverse_t = np.ascontiguousarray(inverse.T)
+        self.own_index = own_index
+        self.own_mask = own_mask
+        own_block = inverse[own_index[:, :, None], own_index[:, None, :]]
+        self.own_block_inverse = _padded_inverse(own_block, own_mask)
+        self.exposed_index = exposed_index
+        self.exposed_mask = exposed_mask
+        self.has_border = border_cols.shape[1] > 0
+        if not self.has_border:
+            return
+        # Z = A_k^{-1} B_k for every exposed column, then T_k = D_k - C_k Z_k.
+        self.border_rows = border_rows
+        z = self.kept_inverse(border_cols.T, exposed_owner)  # (e, m)
+        self.border_z = z
+        rows = border_rows[exposed_index]  # (n, w, m)
+        z_k = z[exposed_index]  # (n, w, m)
+        diag = border_diag[exposed_index[:, :, None], exposed_index[:, None, :]]
+        schur = diag - np.einsum("kim,kjm->kij", rows, z_k)
+        self.schur_inverse = _padded_inverse(schur, exposed_mask)
+        self.rows_k = np.where(exposed_mask[:, :, None], rows, 0.0)
+        self.z_k = np.where(exposed_mask[:, :, None], z_k, 0.0)
+
+    def kept_inverse(self, vectors: np.ndarray, robot: np.ndarray) -> np.ndarray:
+        """``A_k⁻¹ x`` for rows x of ``vectors`` (c, m), row j for robot ``robot[j]``.
+
+        Entries of x on robot k's own panels are ignored; the result is zero there.
+        """
+        index, mask, rows = self._own(robot)
+        x = vectors.copy()
+        x[rows[mask], index[mask]] = 0.0
+        return self._remove_block(x @ self.inverse_t, robot)
+
+    def kept_inverse_shared(self, vector: np.ndarray, robot: np.ndarray) -> np.ndarray:
+        """``A_k⁻¹ x`` for one (m,) vector x shared by all ``robot`` (own entries ignored)."""
+        index, mask, _ = self._own(robot)
+        full = self.inverse @ vector
+        own_values = np.where(mask, vector[index], 0.0)
+        y = full[None, :] - np.einsum("cr,crm->cm", own_values, self.inverse_t[index])
+        return self._remove_block(y, robot)
+
+    def _own(self, robot: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        index = self.own_index[robot]
+        mask = self.own_mask[robot]
+        rows = np.broadcast_to(np.arange(len(robot))[:, None], index.shape)
+        return index, mask, rows
+
+    def _remove_block(self, y: np.ndarray, robot: np.ndarray) -> np.ndarray:
+        """From ``y = M⁻¹ x̃`` to ``(P - Q S⁻¹ R) x`` (spec §4), zero on the own panels."""
+        index, mask, rows = self._own(robot)
+        removed = np.where(mask, y[rows, index], 0.0)
+        coefficient = np.einsum("crs,cs->cr", self.own_block_inverse[robot], removed)
+        y -= np.einsum("cr,crm->cm", coefficient, self.inverse_t[index])
+        y[rows[mask], index[mask]] = 0.0
+        return y
+
+    def border(
+        self, x0: np.ndarray, exposed_rhs: np.ndarray, robot: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Add the exposed panels to kept-block solutions ``x0 = A_k⁻¹ f`` (rows per robot).
+
+        Args:
+            x0: (c, m) kept-block solutions.
+            exposed_rhs: (c, w) right-hand sides on the robot's exposed panels (padded).
+            robot: (c,) robot of each row.
+
+        Returns:
+            ``(x, y)``: (c, m) base-panel part (zero on own panels) and (c, w) exposed part.
+        """
+        if not self.has_border:
+            return x0, np.zeros_like(exposed_rhs)
+        mask = self.exposed_mask[robot]
+        residual = np.where(mask, exposed_rhs, 0.0)
+        residual = residual - np.einsum("kim,km->ki", self.rows_k[robot], x0)
+        y = np.einsum("kij,kj->ki", self.schur_inverse[robot], residual)
+        x = x0 - np.einsum("kim,ki->km", self.z_k[robot], y)
+        return x, y
+
+    def solve(
+        self, base_rhs: np.ndarray, exposed_rhs: np.ndarray, robot: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Solve bordered systems, one right-hand side per row.
+
+        Args:
+            base_rhs: (c, m) right-hand side on the base panels (own entries ignored).
+            exposed_rhs: (c, w) right-hand side on the robot's exposed panels (padded).
+            robot: (c,) robot of each row; default row k is robot k.
+
+        Returns:
+            ``(x, y)``: (c, m) solution on base panels (zero on own panels) and (c, w) on the
+            exposed panels (zero on padding).
+        """
+        robot = np.arange(len(base_rhs)) if robot is None else robot
+        return self.border(self.kept_inverse(base_rhs, robot), exposed_rhs, robot)
+
+
+def solve_fields_block(
+    problem: FieldProblem, condition_estimate: ConditionEstimate = "global"
+) -> FieldBatch:
+    """Every robot's field from one inverse of the all-panel matrix (spec §4), exact.
+
+    Robot k's system is the all-panel matrix with its own rows and columns removed (block
+    removal, O(m²) per robot after one O(m³) inverse) and its exposed panels bordered on (a
+    small Schur complement). Agrees with :func:`solve_fields_naive` to rounding, as long as the
+    all-panel matrix is well conditioned (it degrades at exact contact; see spec §3 fix 3).
+
+    Args:
+        problem: the fields to solve.
+        condition_estimate: ``"global"``: the exact 1-norm condition number of the all-panel
+            matrix, reported for every robot (cheap; it bounds the accuracy of this solver and
+            flags any near-singular robot system); ``"per_robot"``: Hager's estimate of each
+            robot's own ``J_k`` (three more batched solves); ``"off"``: NaN.
+    """
+    sets = robot_panel_sets(problem)
+    base, exposed = sets.base, sets.exposed
+    n, m, e = problem.n_fields, base.count, exposed.count
+    if n == 0:
+        empty = np.zeros(0)
+        return FieldBatch(np.zeros((0, 2)), empty, empty, empty, empty, np.zeros(0, int))
+    if m + e == 0:
+        return _no_panel_batch(problem)
+    uniform, strength, ratio = problem.uniform_speed, problem.goal_strength, problem.ratio
+    alphas = problem.alphas
+    matrix = influence_matrix(base)
+    inverse = _inverse(matrix)
+    if inverse is None:
+        return _nan_batch(sets, n)
+    own_index, own_mask = _padded_groups(sets.base_owner, n)
+    exposed_index, exposed_mask = _padded_groups(sets.exposed_owner, n)
+    if e:
+        border_cols = cross_influence_matrix(base, exposed)  # (m, e)
+        border_rows = cross_influence_matrix(exposed, base)  # (e, m)
+        border_diag = influence_matrix(exposed)  # (e, e)
+    else:
+        border_cols, border_rows, border_diag = np.zeros((m, 0)), np.zeros((0, m)), np.zeros((0, 0))
+    solver = _RemovedBlockSolver(
+        inverse,
+        own_index,
+        own_mask,
+        border_cols,
+        border_rows,
+        border_diag,
+        exposed_index,
+        exposed_mask,
+        sets.exposed_owner,
+    )
+    # Right-hand sides: W per robot on base and exposed panels, and L.
+    free_base = _free_velocity_batch(
+        np.broadcast_to(base.midpoints, (n, m, 2)), problem.goals, alphas, uniform, strength
+    )
+    w_base = np.einsum("kmi,mi->km", free_base, base.normals)
+    exposed_k = exposed.subset(exposed_index.ravel()) if e else _dummy_panels(n)
+    free_exposed = _free_velocity_batch(
+        exposed_k.midpoints.reshape(n, -1, 2), problem.goals, alphas, uniform, strength
+    )
+    w_exposed = np.einsum("kwi,kwi->kw", free_exposed, exposed_k.normals.reshape(n, -1, 2))
+    w_exposed = np.where(exposed_mask, w_exposed, 0.0)
+    l_exposed = np.where(exposed_mask, exposed_k.lengths.reshape(n, -1), 0.0)
+    robots = np.arange(n)
+    x_w, y_w = solver.solve(w_base, w_exposed)
+    x_l, y_l = solver.border(solver.kept_inverse_shared(base.lengths, robots), l_exposed, robots)
+    lkw = np.einsum("km,m->k", x_w, base.lengths) + np.einsum("kw,kw->k", y_w, l_exposed)
+    lkl = np.einsum("km,m->k", x_l, base.lengths) + np.einsum("kw,kw->k", y_l, l_exposed)
+    n_panels = m - own_mask.sum(axis=1) + exposed_mask.sum(axis=1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        a_max, a = budget_terms(lkw, lkl, strength, ratio)
+    a_max = np.where(n_panels > 0, a_max, np.inf)
+    a = np.where(n_panels > 0, a, 0.0)
+    strength_base = x_w - a[:, None] * x_l
+    strength_exposed = y_w - a[:, None] * y_l
+    omega = np.einsum("km,m->k", strength_base, base.lengths) + np.einsum(
+        "kw,kw->k", strength_exposed, l_exposed
+    )
+    # Velocity at each robot.
+    points = problem.positions
+    velocity = _free_velocity_batch(points, problem.goals, alphas, uniform, strength)
+    influence = unit_velocity_influence(points, base.starts, base.ends)  # (n, m, 2)
+    velocity = velocity + np.einsum("kmi,km->ki", influence, strength_base)
+    if e:
+        exposed_influence = paired_velocity_influence(
+            points[:, None, :],
+            exposed_k.starts.reshape(n, -1, 2),
+            exposed_k.ends.reshape(n, -1, 2),
+        )
+        exposed_influence = np.where(exposed_mask[..., None], exposed_influence, 0.0)
+        velocity = velocity + np.einsum("kwi,kw->ki", exposed_influence, strength_exposed)
+    if condition_estimate == "per_robot":
+        condition = _condition_estimates(
+            matrix, solver, border_cols, border_rows, border_diag, sets, own_mask, n_panels
+        )
+    elif condition_estimate == "global":
+        norm = np.abs(matrix).sum(axis=0).max() * np.abs(inverse).sum(axis=0).max()
+        condition = np.full(n, float(norm))
+    else:
+        condition = np.full(n, np.nan)
+    return FieldBatch(velocity, a_max, a, omega, condition, n_panels)
+
+
+def _inverse(matrix: np.ndarray) -> np.ndarray | None:
+    """Explicit inverse by LU (LAPACK getrf + getri), or None if the matrix is singular."""
+    if not np.all(np.isfinite(matrix)):
+        return None
+    lu, piv, info = scipy.linalg.lapack.dgetrf(matrix)
+    if info != 0:
+        return None
+    inverse, info = scipy.linalg.lapack.dgetri(lu, piv)
+    return inverse if info == 0 else None
+
+
+def _dummy_panels(count: int) -> PanelArrays:
+    """``count`` unit panels far away, used only as masked padding."""
+    starts = np.zeros((count, 2))
+    return panel_arrays(starts, starts + np.array([1.0, 0.0]), np.zeros(count, dtype=int))
+
+
+def _nan_batch(sets: RobotPanelSets, n: int) -> FieldBatch:
+    """NaN results (with the right panel counts) for an all-panel matrix that cannot be inverted."""
+    nan = np.full(n, np.nan)
+    n_panels = np.array(
+        [
+            np.count_nonzero(sets.base_owner != k) + np.count_nonzero(sets.exposed_owner == k)
+            for k in range(n)
+        ]
+    )
+    return FieldBatch(np.full((n, 2), np.nan), nan, nan, nan, np.full(n, np.inf), n_panels)
+
+
+def _condition_estimates(
+    matrix: np.ndarray,
+    solver: _RemovedBlockSolver,
+    border_cols: np.ndarray,
+    border_rows: np.ndarray,
+    border_diag: np.ndarray,
+    sets: RobotPanelSets,
+    own_mask: np.ndarray,
+    n_panels: np.ndarray,
+) -> np.ndarray:
+    """``||J_k||_1 · est(||J_k⁻¹||_1)`` per robot, with one step of Hager's estimator."""
+    n, m = own_mask.shape[0], matrix.shape[0]
+    own_index, exposed_index, exposed_mask = (
+        solver.own_index,
+        solver.exposed_index,
+        solver.exposed_mask,
+    )
+    keep_base = np.ones((n, m), dtype=bool)
+    rows = np.broadcast_to(np.arange(n)[:, None], own_index.shape)
+    keep_base[rows[own_mask], own_index[own_mask]] = False
+    # ||J_k||_1: largest column sum of |J_k| over its rows.
+    absolute = np.abs(matrix)
+    column_sums = absolute.sum(axis=0)[None, :] - np.einsum(
+        "kr,krm->km", own_mask.astype(float), absolute[own_index]
+    )
+    if solver.has_border:
+        abs_rows = np.abs(border_rows)[exposed_index] * exposed_mask[:, :, None]
+        column_sums = column_sums + abs_rows.sum(axis=1)
+        abs_cols = np.abs(border_cols).T[exposed_index]  # (n, w, m)
+        exposed_sums = np.einsum("kwm,km->kw", abs_cols, keep_base.astype(float))
+        diag = np.abs(border_diag)[exposed_index[:, :, None], exposed_index[:, None, :]]
+        diag = diag * (exposed_mask[:, :, None] & exposed_mask[:, None, :])
+        exposed_sums = np.where(exposed_mask, exposed_sums + diag.sum(axis=1), 0.0)
+        norm = np.maximum(np.where(keep_base, column_sums, 0.0).max(axis=1), exposed_sums.max(1))
+    else:
+        norm = np.where(keep_base, column_sums, 0.0).max(axis=1)
+    # Hager: x = 1/m_k, y = K x, xi = sign(y), z = K^T xi, then K e_j for j = argmax |z|.
+    size = np.maximum(n_panels, 1).astype(float)[:, None]
+    x_base = keep_base / size
+    x_exp = exposed_mask / size
+    y_base, y_exp = solver.solve(x_base, x_exp)
+    estimate = np.abs(y_base).sum(axis=1) + np.abs(y_exp).sum(axis=1)
+    transposed = _RemovedBlockSolver(
+        solver.inverse_t,
+        own_index,
+        own_mask,
+        border_rows.T,
+        border_cols.T,
+        border_diag.T,
+        exposed_index,
+        exposed_mask,
+        sets.exposed_owner,
+    )
+    sign_base = np.where(keep_base, np.where(y_base >= 0, 1.0, -1.0), 0.0)
+    sign_exp = np.where(exposed_mask, np.where(y_exp >= 0, 1.0, -1.0), 0.0)
+    z_base, z_exp = transposed.solve(sign_base, sign_exp)
+    z_all = np.concatenate([np.where(keep_base, np.abs(z_base), -1.0), np.abs(z_exp)], axis=1)
+    z_all = np.where(np.concatenate([keep_base, exposed_mask], axis=1), z_all, -1.0)
+    best = np.argmax(z_all, axis=1)
+    unit = np.zeros_like(z_all)
+    unit[np.arange(n), best] = 1.0
+    y2_base, y2_exp = solver.solve(unit[:, :m], unit[:, m:])
+    estimate = np.maximum(estimate, np.abs(y2_base).sum(axis=1) + np.abs(y2_exp).sum(axis=1))
+    return norm * estimate
