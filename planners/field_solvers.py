@@ -7,8 +7,6 @@ only its body covered bordered on (spec §4). World frame, metres, seconds.
 from __future__ import annotations
 
 import numpy as np
-import scipy.linalg
-import scipy.spatial
 
 from panelnav.planners.fields import (
     FieldBatch,
@@ -23,14 +21,19 @@ from panelnav.planners.geometry import (
     panel_arrays,
 )
 from panelnav.planners.panel import (
+    TWO_PI,
     budget_terms,
     cross_influence_matrix,
     influence_matrix,
+    log_distance_ratio,
     paired_velocity_influence,
+    panel_frame,
     solve_strengths,
+    subtended_angle,
     unit_velocity_influence,
 )
 from panelnav.planners.panel_config import ConditionEstimate
+from panelnav.planners.panel_factor import PanelFactor, panel_factor
 
 # ---------------------------------------------------------------------------------------------
 # Reference: a dense solve per robot
@@ -222,7 +225,9 @@ class _RemovedBlockSolver:
 
 
 def solve_fields_block(
-    problem: FieldProblem, condition_estimate: ConditionEstimate = "global"
+    problem: FieldProblem,
+    condition_estimate: ConditionEstimate = "global",
+    prior: PanelFactor | None = None,
 ) -> FieldBatch:
     """Every robot's field from one inverse of the all-panel matrix (spec §4), exact.
 
@@ -237,21 +242,35 @@ def solve_fields_block(
             matrix, reported for every robot (cheap; it bounds the accuracy of this solver and
             flags any near-singular robot system); ``"per_robot"``: Hager's estimate of each
             robot's own ``J_k`` (three more batched solves); ``"off"``: NaN.
+        prior: the factor of an earlier solve in the same cycle (see
+            :func:`solve_fields_block_factored`); reused where the panels agree.
     """
+    return solve_fields_block_factored(problem, condition_estimate, prior)[0]
+
+
+def solve_fields_block_factored(
+    problem: FieldProblem,
+    condition_estimate: ConditionEstimate = "global",
+    prior: PanelFactor | None = None,
+) -> tuple[FieldBatch, PanelFactor | None]:
+    """:func:`solve_fields_block`, also returning the all-panel factor it used (None without
+    panels), so a later solve on nearly the same panels can update it instead of
+    refactorising (:func:`~panelnav.planners.panel_factor.panel_factor`)."""
     sets = robot_panel_sets(problem)
     base, exposed = sets.base, sets.exposed
     n, m, e = problem.n_fields, base.count, exposed.count
     if n == 0:
         empty = np.zeros(0)
-        return FieldBatch(np.zeros((0, 2)), empty, empty, empty, empty, np.zeros(0, int))
+        batch = FieldBatch(np.zeros((0, 2)), empty, empty, empty, empty, np.zeros(0, int))
+        return batch, prior
     if m + e == 0:
-        return _no_panel_batch(problem)
+        return _no_panel_batch(problem), prior
     uniform, strength, ratio = problem.uniform_speed, problem.goal_strength, problem.ratio
     alphas = problem.alphas
-    matrix = influence_matrix(base)
-    inverse = _inverse(matrix)
+    factor = panel_factor(base, prior)
+    matrix, inverse = factor.matrix, factor.inverse
     if inverse is None:
-        return _nan_batch(sets, n)
+        return _nan_batch(sets, n), factor
     own_index, own_mask = _padded_groups(sets.base_owner, n)
     exposed_index, exposed_mask = _padded_groups(sets.exposed_owner, n)
     if e:
@@ -272,10 +291,7 @@ def solve_fields_block(
         sets.exposed_owner,
     )
     # Right-hand sides: W per robot on base and exposed panels, and L.
-    free_base = _free_velocity_batch(
-        np.broadcast_to(base.midpoints, (n, m, 2)), problem.goals, alphas, uniform, strength
-    )
-    w_base = np.einsum("kmi,mi->km", free_base, base.normals)
+    w_base = _normal_free_velocity(base, problem.goals, alphas, uniform, strength)
     exposed_k = exposed.subset(exposed_index.ravel()) if e else _dummy_panels(n)
     free_exposed = _free_velocity_batch(
         exposed_k.midpoints.reshape(n, -1, 2), problem.goals, alphas, uniform, strength
@@ -301,8 +317,7 @@ def solve_fields_block(
     # Velocity at each robot.
     points = problem.positions
     velocity = _free_velocity_batch(points, problem.goals, alphas, uniform, strength)
-    influence = unit_velocity_influence(points, base.starts, base.ends)  # (n, m, 2)
-    velocity = velocity + np.einsum("kmi,km->ki", influence, strength_base)
+    velocity = velocity + _induced_velocity(points, base, strength_base)
     if e:
         exposed_influence = paired_velocity_influence(
             points[:, None, :],
@@ -320,18 +335,41 @@ def solve_fields_block(
         condition = np.full(n, float(norm))
     else:
         condition = np.full(n, np.nan)
-    return FieldBatch(velocity, a_max, a, omega, condition, n_panels)
+    return FieldBatch(velocity, a_max, a, omega, condition, n_panels), factor
 
 
-def _inverse(matrix: np.ndarray) -> np.ndarray | None:
-    """Explicit inverse by LU (LAPACK getrf + getri), or None if the matrix is singular."""
-    if not np.all(np.isfinite(matrix)):
-        return None
-    lu, piv, info = scipy.linalg.lapack.dgetrf(matrix)
-    if info != 0:
-        return None
-    inverse, info = scipy.linalg.lapack.dgetri(lu, piv)
-    return inverse if info == 0 else None
+def _normal_free_velocity(
+    panels: PanelArrays, goals: np.ndarray, alphas: np.ndarray, uniform: float, strength: float
+) -> np.ndarray:
+    """(n, m) ``W``: robot k's free flow (uniform stream along ``alphas[k]`` plus the sink at
+    ``goals[k]``) at every control point, normal component, m/s."""
+    nx, ny = panels.normals[:, 0], panels.normals[:, 1]
+    dx = panels.midpoints[None, :, 0] - goals[:, 0:1]
+    dy = panels.midpoints[None, :, 1] - goals[:, 1:2]
+    across = dx * nx
+    across += dy * ny
+    dx *= dx
+    dy *= dy
+    dx += dy
+    with np.errstate(divide="ignore", invalid="ignore"):
+        across /= dx
+    across *= -strength / TWO_PI
+    stream = np.column_stack([np.cos(alphas), np.sin(alphas)]) * uniform
+    across += stream @ panels.normals.T
+    return across
+
+
+def _induced_velocity(points: np.ndarray, panels: PanelArrays, strengths: np.ndarray) -> np.ndarray:
+    """(n, 2) velocity at ``points[k]`` of the panels carrying ``strengths[k]`` (n, m), m/s.
+
+    ``Σ_j λ_kj u_unit,j(p_k)`` with ``u_unit = -(1/2π) [ln(r1/r2) t + β n]`` (spec §1).
+    """
+    xi, eta, length, _, _ = panel_frame(points[:, None, :], panels.starts[None], panels.ends[None])
+    log_ratio = log_distance_ratio(xi, eta, length)
+    beta = subtended_angle(xi, eta, length)
+    log_ratio *= strengths
+    beta *= strengths
+    return -(log_ratio @ panels.tangents + beta @ panels.normals) / TWO_PI
 
 
 def _dummy_panels(count: int) -> PanelArrays:

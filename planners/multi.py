@@ -19,7 +19,11 @@ import scipy.linalg
 import scipy.spatial
 
 from panelnav.planners.base import PlanResult
-from panelnav.planners.field_solvers import solve_fields_block, solve_fields_naive
+from panelnav.planners.field_solvers import (
+    solve_fields_block,
+    solve_fields_block_factored,
+    solve_fields_naive,
+)
 from panelnav.planners.fields import (
     FieldBatch,
     FieldProblem,
@@ -30,6 +34,7 @@ from panelnav.planners.fields import (
     robot_panel_sets,
 )
 from panelnav.planners.geometry import (
+    bounding_boxes,
     check_positive,
     containing_bodies,
     empty_panels,
@@ -41,6 +46,7 @@ from panelnav.planners.geometry import (
 )
 from panelnav.planners.local_fields import solve_fields_local
 from panelnav.planners.panel_config import PanelConfig
+from panelnav.planners.panel_factor import PanelFactor
 
 # ---------------------------------------------------------------------------------------------
 # The coordinator
@@ -275,6 +281,8 @@ class PanelMethodPlanner:
         if not isinstance(self.config, PanelConfig):
             raise ValueError(f"config must be a PanelConfig, got {type(self.config).__name__}")
         self._rng = np.random.default_rng(0)
+        self._cycle_factor: PanelFactor | None = None
+        self.last_factor: PanelFactor | None = None
 
     def reset(self, rng: np.random.Generator) -> None:
         """Start an episode; ``rng`` breaks ties of escape directions (the only randomness)."""
@@ -342,15 +350,24 @@ class PanelMethodPlanner:
         )
         return problem, solved
 
-    def solve(self, problem: FieldProblem) -> FieldBatch:
-        """Solve the fields with the configured solver."""
+    def solve(self, problem: FieldProblem, prior: PanelFactor | None = None) -> FieldBatch:
+        """Solve the fields with the configured solver.
+
+        ``prior``: for the block solver, the all-panel factor of an earlier solve in this
+        cycle, updated instead of refactorised where the panels agree. The factor used is kept
+        in :attr:`last_factor`.
+        """
+        self.last_factor: PanelFactor | None = None
         if self.config.solver == "naive":
             return solve_fields_naive(problem)
         if self.config.solver == "local":
             return solve_fields_local(
                 problem, self.config.local_neighbours, self.config.local_goal_neighbours
             )
-        return solve_fields_block(problem, self.config.condition_estimate)
+        batch, self.last_factor = solve_fields_block_factored(
+            problem, self.config.condition_estimate, prior
+        )
+        return batch
 
     # -- one cycle ---------------------------------------------------------------------------
 
@@ -369,6 +386,7 @@ class PanelMethodPlanner:
         snap = _read_snapshot(
             snapshot, self.config.wall_extension_m, self.config.moving_lookahead_s
         )
+        self._cycle_factor: PanelFactor | None = None
         result = self._plan(snap, proxies=False)
         if self.config.goal_proxy_margin_m > 0 and np.any(result.goal_covered & snap.active):
             stuck = not np.any(np.hypot(*result.velocities.T)[snap.active] > 0)
@@ -382,7 +400,8 @@ class PanelMethodPlanner:
         cfg = self.config
         n = len(snap.positions)
         problem, solved = self._build(snap, proxies)
-        batch = self.solve(problem)
+        batch = self.solve(problem, self._cycle_factor)
+        self._cycle_factor = self.last_factor
         u = np.full((n, 2), np.nan)
         a_max = np.full(n, np.nan)
         omega_ratio = np.full(n, np.nan)
@@ -494,7 +513,16 @@ class PanelMethodPlanner:
         transient = np.array(movers + drivers, dtype=int)
         if len(transient) == 0 or len(static) == 0:
             return np.zeros(len(u), dtype=bool)
-        pairs = np.array([(t, k) for t in transient for k in static], dtype=int)
+        boxes = bounding_boxes(bodies)
+        lower, upper = boxes[:, :2], boxes[:, 2:]
+        # Only pairs whose bounding boxes meet can touch.
+        meet = np.all(
+            (lower[transient, None, :] <= upper[None, static, :])
+            & (lower[None, static, :] <= upper[transient, None, :]),
+            axis=-1,
+        )
+        rows, cols = np.nonzero(meet)
+        pairs = np.column_stack([transient[rows], static[cols]])
         touching = polygon_pair_distances(bodies, pairs) <= 0.0
         blocking = np.unique(pairs[touching, 0])
         if len(blocking) == 0:
@@ -522,7 +550,7 @@ class PanelMethodPlanner:
             max_panel_length=cfg.max_panel_length_m,
             assume_normalised=True,
         )
-        free = self.solve(problem).velocity
+        free = self.solve(problem, self._cycle_factor).velocity
         mine = u[solved[asked]]
         cos = np.einsum("ij,ij->i", mine, free) / np.maximum(
             np.hypot(*mine.T) * np.hypot(*free.T), 1e-300

@@ -53,7 +53,7 @@ factorised. The last two give NaN strengths."""
 # ---------------------------------------------------------------------------------------------
 
 
-def _frame(
+def panel_frame(
     points: np.ndarray, starts: np.ndarray, ends: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Panel-frame coordinates ``(ξ, η, L, t_x, t_y)``; arrays (..., 2) broadcast together."""
@@ -68,7 +68,7 @@ def _frame(
     return xi, eta, length, tx, ty
 
 
-def _subtended_angle(xi: np.ndarray, eta: np.ndarray, length: np.ndarray) -> np.ndarray:
+def subtended_angle(xi: np.ndarray, eta: np.ndarray, length: np.ndarray) -> np.ndarray:
     """Signed angle the panel subtends at the point, radians; +π on the panel (outside limit)."""
     denominator = xi * (xi - length) + eta * eta
     beta = np.arctan2(eta * length, denominator)
@@ -78,7 +78,7 @@ def _subtended_angle(xi: np.ndarray, eta: np.ndarray, length: np.ndarray) -> np.
     return np.where(on_panel, math.pi, beta)
 
 
-def _log_ratio(xi: np.ndarray, eta: np.ndarray, length: np.ndarray) -> np.ndarray:
+def log_distance_ratio(xi: np.ndarray, eta: np.ndarray, length: np.ndarray) -> np.ndarray:
     """``ln(r1 / r2)``."""
     return 0.5 * np.log((xi * xi + eta * eta) / ((xi - length) ** 2 + eta * eta))
 
@@ -99,9 +99,9 @@ def paired_velocity_influence(
     Returns:
         (..., 2) velocities per unit strength, m/s per (m/s).
     """
-    xi, eta, length, tx, ty = _frame(points, starts, ends)
-    log_ratio = _log_ratio(xi, eta, length)
-    beta = _subtended_angle(xi, eta, length)
+    xi, eta, length, tx, ty = panel_frame(points, starts, ends)
+    log_ratio = log_distance_ratio(xi, eta, length)
+    beta = subtended_angle(xi, eta, length)
     ux = -(log_ratio * tx + beta * ty) / TWO_PI
     uy = -(log_ratio * ty - beta * tx) / TWO_PI
     return np.stack([ux, uy], axis=-1)
@@ -138,13 +138,13 @@ def unit_potential_influence(
     Returns:
         (N, m) potentials per unit strength, m²/s per (m/s).
     """
-    xi, eta, length, _, _ = _frame(points[:, None, :], starts[None, :, :], ends[None, :, :])
+    xi, eta, length, _, _ = panel_frame(points[:, None, :], starts[None, :, :], ends[None, :, :])
     r1_sq = xi * xi + eta * eta
     r2_sq = (xi - length) ** 2 + eta * eta
     with np.errstate(divide="ignore", invalid="ignore"):
         term1 = np.where(r1_sq > 0.0, 0.5 * xi * np.log(r1_sq), 0.0)
         term2 = np.where(r2_sq > 0.0, 0.5 * (xi - length) * np.log(r2_sq), 0.0)
-    beta = _subtended_angle(xi, eta, length)
+    beta = subtended_angle(xi, eta, length)
     return (term1 - term2 - length + eta * beta) / TWO_PI
 
 
@@ -172,12 +172,12 @@ def normal_influence(
         (..., m_t, m_s) matrix entries, dimensionless.
     """
     points = midpoints[..., :, None, :]
-    xi, eta, length, tx, ty = _frame(points, starts[..., None, :, :], ends[..., None, :, :])
+    xi, eta, length, tx, ty = panel_frame(points, starts[..., None, :, :], ends[..., None, :, :])
     if diagonal:
         m = eta.shape[-1]
         eta[..., np.arange(m), np.arange(m)] = 0.0
-    log_ratio = _log_ratio(xi, eta, length)
-    beta = _subtended_angle(xi, eta, length)
+    log_ratio = log_distance_ratio(xi, eta, length)
+    beta = subtended_angle(xi, eta, length)
     nix, niy = normals[..., :, None, 0], normals[..., :, None, 1]
     matrix = (log_ratio * (tx * nix + ty * niy) + beta * (ty * nix - tx * niy)) / TWO_PI
     if diagonal:
@@ -240,8 +240,10 @@ def influence_matrices(starts: np.ndarray, ends: np.ndarray) -> np.ndarray:
     ratio /= shifted
     log_ratio = np.log(ratio, out=ratio)
     eta *= length[:, None, :]
+    # On a panel (eta = ±0 between its ends) the outside limit is +π; adding +0.0 turns -0.0
+    # into +0.0, for which atan2 gives +π.
+    eta += 0.0
     beta = np.arctan2(eta, denominator)
-    beta[(eta == 0.0) & (denominator < 0.0)] = math.pi
     log_ratio *= np.matmul(normals, np.swapaxes(tangents, 1, 2))  # t_j . n_i
     log_ratio *= 0.5
     beta *= np.matmul(normals, np.swapaxes(normals, 1, 2))  # n_j . n_i
