@@ -67,7 +67,10 @@ class PanelPlanResult(PlanResult):
     - ``escaped_stagnation``: given the stagnation push away from the nearest obstacle;
     - ``escaped_inside``: inside another body and moved towards the nearest free point;
     - ``snapped``: within the arrival radius, moved onto the goal;
-    - ``goal_covered``: the goal lies inside another body.
+    - ``goal_covered``: the goal lies inside another body;
+    - ``goal_proxied``: the goal was moved outside a covering robot for the cycle;
+    - ``yielded``: waiting because a passage on its way is blocked for now;
+    - ``dodged``: stepping out of a moving obstacle's path.
     """
 
     def __getattr__(self, name: str) -> np.ndarray:
@@ -92,6 +95,10 @@ class _Snapshot:
     """Arena bounds when the arena is walled, else None."""
     n_static: int
     """The first ``n_static`` obstacles are static, the rest moving."""
+    mover_centres: np.ndarray
+    """(m, 2) mean vertex of each moving obstacle's current polygon, metres."""
+    mover_velocities: np.ndarray
+    """(m, 2) moving obstacles' velocities, m/s (zero when the snapshot has none)."""
 
 
 def _read_snapshot(
@@ -115,8 +122,11 @@ def _read_snapshot(
     polygons = _array(snapshot, "robot_polygons", (n, -1, 2))
     statics = normalise_polygons(list(snapshot.static_polygons), "snapshot.static_polygons")
     movers = normalise_polygons(list(snapshot.moving_polygons), "snapshot.moving_polygons")
-    if lookahead_s > 0 and movers:
+    mover_centres = np.array([p.mean(axis=0) for p in movers]).reshape(-1, 2)
+    velocities = np.zeros((len(movers), 2))
+    if movers and (lookahead_s > 0 or getattr(snapshot, "moving_velocities", None) is not None):
         velocities = _array(snapshot, "moving_velocities", (len(movers), 2))
+    if lookahead_s > 0 and movers:
         movers = [
             swept_polygon(p, v * lookahead_s) for p, v in zip(movers, velocities, strict=True)
         ]
@@ -141,6 +151,8 @@ def _read_snapshot(
         dt,
         arena,
         n_static,
+        mover_centres,
+        velocities,
     )
 
 
@@ -377,8 +389,9 @@ class PanelMethodPlanner:
         Args:
             snapshot: world state with the attributes of ``panelnav.envs.snapshot.WorldSnapshot``
                 (positions, sizes, goals, max_speeds, active, arrived, robot_polygons, static,
-                moving and wall polygons, control_dt_s). Moving obstacles enter with their
-                current polygon; their velocities are not used.
+                moving and wall polygons, moving velocities, control_dt_s). A moving
+                obstacle enters as the region it sweeps over ``moving_lookahead_s`` (its
+                current polygon when that is 0); its velocity also sets the dodge direction.
 
         Returns:
             Velocities (n, 2), world frame, m/s, and per-robot diagnostics.
@@ -463,6 +476,11 @@ class PanelMethodPlanner:
             velocities[escaping] = self._escape_velocities(
                 problem, solved, np.flatnonzero(escaping), escaped_inside, snap
             )
+        dodged = np.zeros(n, dtype=bool)
+        if cfg.dodge_moving_obstacles:
+            dodged, directions = self._mover_dodges(snap)
+            velocities[dodged] = v_max[dodged, None] * directions[dodged]
+            held &= ~dodged
         if snap.arena is not None:
             radii = 0.5 * np.hypot(snap.sizes[:, 0], snap.sizes[:, 1])
             velocities = wall_limited_velocities(
@@ -490,6 +508,7 @@ class PanelMethodPlanner:
             "goal_covered": goal_covered,
             "goal_proxied": self._goal_proxied.copy(),
             "yielded": yielded,
+            "dodged": dodged,
         }
         return PanelPlanResult(velocities=velocities, diagnostics=diagnostics)
 
@@ -559,6 +578,56 @@ class PanelMethodPlanner:
         result = np.zeros(len(u), dtype=bool)
         result[solved[asked][detour]] = True
         return result
+
+    def _mover_dodges(self, snap: _Snapshot) -> tuple[np.ndarray, np.ndarray]:
+        """Active robots in the path of a moving obstacle, and the unit direction each steps.
+
+        A robot is in the path when its centre lies inside the inflated region a moving
+        obstacle sweeps over the look-ahead. It steps across the obstacle's line of travel, to
+        the side of that line it is already on (away from the obstacle's centre when the
+        obstacle is not moving). With several obstacles the nearest one decides.
+
+        Returns:
+            ``(dodged (n,) bool, directions (n, 2))``, world frame.
+        """
+        n = len(snap.positions)
+        dodged = np.zeros(n, dtype=bool)
+        directions = np.zeros((n, 2))
+        n_movers = len(snap.mover_centres)
+        if n_movers == 0 or not np.any(snap.active):
+            return dodged, directions
+        bodies = self._last_build[0]
+        first_mover = len(snap.obstacles) - n_movers
+        movers = list(bodies[first_mover : len(snap.obstacles)])
+        robots = np.flatnonzero(snap.active)
+        pairs = containing_bodies(snap.positions[robots], movers)
+        if len(pairs) == 0:
+            return dodged, directions
+        robot = robots[pairs[:, 0]]
+        offset = snap.positions[robot] - snap.mover_centres[pairs[:, 1]]
+        distance = np.hypot(offset[:, 0], offset[:, 1])
+        # The nearest threatening obstacle of each robot decides its direction.
+        order = np.lexsort((distance, robot))
+        first = np.r_[True, robot[order][1:] != robot[order][:-1]]
+        chosen = order[first]
+        robot, offset, distance = robot[chosen], offset[chosen], distance[chosen]
+        velocity = snap.mover_velocities[pairs[chosen, 1]]
+        speed = np.hypot(velocity[:, 0], velocity[:, 1])
+        left = (
+            np.column_stack([-velocity[:, 1], velocity[:, 0]]) / np.maximum(speed, 1e-12)[:, None]
+        )
+        side = np.where(np.einsum("ij,ij->i", offset, left) >= 0.0, 1.0, -1.0)
+        across = side[:, None] * left
+        away = offset / np.maximum(distance, 1e-12)[:, None]
+        still = speed < 1e-9
+        direction = np.where(still[:, None], away, across)
+        degenerate = still & (distance < 1e-12)
+        if np.any(degenerate):
+            angle = self._rng.uniform(0.0, 2.0 * math.pi, size=int(degenerate.sum()))
+            direction[degenerate] = np.column_stack([np.cos(angle), np.sin(angle)])
+        dodged[robot] = True
+        directions[robot] = direction
+        return dodged, directions
 
     def _covered(
         self, problem: FieldProblem, solved: np.ndarray, n: int

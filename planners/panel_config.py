@@ -48,6 +48,7 @@ _MODE_DEFAULTS: dict[str, dict[str, Any]] = {
         "goal_proxy_margin_m": 0.05,
         "yield_angle_deg": 60.0,
         "moving_lookahead_s": 1.0,
+        "dodge_moving_obstacles": True,
     },
     "paper": {
         "inflation": "half_largest_dimension",
@@ -63,6 +64,7 @@ _MODE_DEFAULTS: dict[str, dict[str, Any]] = {
         "escape_from_inside": False,
         "goal_proxy_margin_m": 0.0,
         "moving_lookahead_s": 0.0,
+        "dodge_moving_obstacles": False,
     },
 }
 
@@ -133,6 +135,11 @@ class PanelConfig:
     """A moving obstacle is the region it sweeps over this many seconds at its current
     velocity (robust 1.0; paper 0: its current polygon). A robot inside that region escapes
     from it, so a waiting robot steps aside."""
+    dodge_moving_obstacles: bool | None = None
+    """A robot inside the inflated region a moving obstacle sweeps over the look-ahead (it
+    would be hit if it stayed) steps aside at its full speed, across the obstacle's line of
+    travel, whatever its field says (robust; paper: off). A moving obstacle is kinematic and
+    cannot be stopped, so neither holding nor the slow inside escape is safe there."""
     wall_extension_m: float = 3.0
     """Static obstacles touching an arena wall are continued this far beyond it, metres (see
     :func:`wall_extensions`)."""
@@ -177,6 +184,7 @@ class PanelConfig:
             "arrived_leave_u_max",
             "hold_on_nonpositive_a_max",
             "escape_from_inside",
+            "dodge_moving_obstacles",
         ):
             if not isinstance(getattr(self, name), bool | np.bool_):
                 raise ValueError(f"{name} must be a bool, got {getattr(self, name)!r}")

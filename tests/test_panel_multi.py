@@ -372,6 +372,52 @@ def test_moving_obstacles_are_obstacles() -> None:
     assert planner.plan(make_snapshot([(-2.0, 0.0)], [(2.0, 0.0)])).n_panels[0] == 0
 
 
+def _with_mover(snapshot: WorldSnapshot, polygon: np.ndarray, velocity) -> WorldSnapshot:
+    return WorldSnapshot(
+        **{
+            **snapshot.__dict__,
+            "moving_polygons": (polygon,),
+            "moving_velocities": np.array([velocity], dtype=float),
+        }
+    )
+
+
+@pytest.mark.parametrize("side", [1.0, -1.0])
+def test_a_robot_in_a_moving_obstacles_path_steps_across_it_at_full_speed(side: float) -> None:
+    # A 0.3 m box 0.25 m to the left of the robot, driving right at 0.15 m/s: inflated by the
+    # robot's circumradius, the region it sweeps in the 1 s look-ahead covers the robot.
+    mover = box(-0.55, -0.15, -0.25, 0.15) + np.array([0.0, 0.05 * side])
+    base = make_snapshot([(0.0, 0.0)], [(3.0, 0.0)], max_speed=0.2)
+    result = PanelMethodPlanner().plan(_with_mover(base, mover, (0.15, 0.0)))
+    assert result.dodged[0]
+    assert not result.held[0]
+    velocity = result.velocities[0]
+    assert np.hypot(*velocity) == pytest.approx(0.2)
+    # Across the line of travel, away from the side the obstacle's centre is on.
+    assert velocity[0] == pytest.approx(0.0, abs=1e-12)
+    assert np.sign(velocity[1]) == -side
+
+
+def test_robots_outside_the_swept_region_and_paper_mode_do_not_dodge() -> None:
+    mover = box(-0.8, -0.15, -0.5, 0.15)
+    base = make_snapshot([(0.0, 0.0)], [(3.0, 0.0)], max_speed=0.2)
+    # Moving away: its swept region never reaches the robot.
+    away = PanelMethodPlanner().plan(_with_mover(base, mover, (-0.15, 0.0)))
+    assert not away.dodged[0]
+    paper = PanelMethodPlanner(PanelConfig.paper()).plan(_with_mover(base, mover, (0.15, 0.0)))
+    assert not paper.dodged[0]
+
+
+def test_a_robot_on_a_still_obstacles_centre_line_dodges_away_from_it() -> None:
+    # A still obstacle just overlapping the robot's inflated disc: the dodge points away from
+    # its centre.
+    mover = box(-0.3, -0.1, -0.1, 0.1)
+    base = make_snapshot([(0.0, 0.0)], [(0.0, 2.0)], max_speed=0.2)
+    result = PanelMethodPlanner().plan(_with_mover(base, mover, (0.0, 0.0)))
+    assert result.dodged[0]
+    np.testing.assert_allclose(result.velocities[0], [0.2, 0.0], atol=1e-12)
+
+
 def test_arena_walls_limit_the_approach_instead_of_enclosing_the_field() -> None:
     # A robot 0.2 m from the right wall whose goal lies beyond its reach along the wall.
     base = make_snapshot([(1.7, 0.0)], [(1.7, 1.5)], max_speed=0.2)
