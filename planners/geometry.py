@@ -320,6 +320,37 @@ def check_non_negative(value: float, name: str) -> float:
     return number
 
 
+def segments_clear_of_bodies(
+    starts: np.ndarray, ends: np.ndarray, polygons: Sequence[np.ndarray], ignore: np.ndarray
+) -> np.ndarray:
+    """Whether each segment keeps out of every body but one.
+
+    Args:
+        starts, ends: (c, 2) segment end points, metres.
+        polygons: CCW bodies (see :func:`normalise_polygon`), metres.
+        ignore: (c,) body each segment may cross (-1 for none).
+
+    Returns:
+        (c,) bool: True when the segment neither touches an edge of another body nor ends
+        inside one.
+    """
+    starts = np.asarray(starts, dtype=float).reshape(-1, 2)
+    ends = np.asarray(ends, dtype=float).reshape(-1, 2)
+    ignore = np.asarray(ignore, dtype=int).reshape(-1)
+    clear = np.ones(len(starts), dtype=bool)
+    if not polygons or len(starts) == 0:
+        return clear
+    edge_starts, edge_ends, edge_body = _stack_polygons(polygons)
+    touch = segments_touch(starts[:, None, :], ends[:, None, :], edge_starts[None], edge_ends[None])
+    touch &= edge_body[None, :] != ignore[:, None]
+    clear &= ~touch.any(axis=1)
+    for points in (starts, ends):
+        pairs = containing_bodies(points, polygons)
+        pairs = pairs[pairs[:, 1] != ignore[pairs[:, 0]]]
+        clear[pairs[:, 0]] = False
+    return clear
+
+
 def _stack_polygons(polygons: Sequence[np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Edges of CCW polygons: (E, 2) starts, (E, 2) ends, (E,) body index."""
     if not polygons:

@@ -43,6 +43,7 @@ from panelnav.planners.geometry import (
     nearest_points_on_panels,
     normalise_polygons,
     polygon_pair_distances,
+    segments_clear_of_bodies,
 )
 from panelnav.planners.local_fields import solve_fields_local
 from panelnav.planners.panel_config import PanelConfig
@@ -70,7 +71,8 @@ class PanelPlanResult(PlanResult):
     - ``goal_covered``: the goal lies inside another body;
     - ``goal_proxied``: the goal was moved outside a covering robot for the cycle;
     - ``yielded``: waiting because a passage on its way is blocked for now;
-    - ``dodged``: stepping out of a moving obstacle's path.
+    - ``dodged``: stepping out of a moving obstacle's path;
+    - ``straight``: its field failed but the way to the goal is clear, so it drives straight.
     """
 
     def __getattr__(self, name: str) -> np.ndarray:
@@ -437,8 +439,13 @@ class PanelMethodPlanner:
         snapped = moving & (distance <= cfg.arrival_radius_m) & (cfg.arrival_radius_m > 0)
         field_ok = np.isfinite(speed)
         held = np.zeros(n, dtype=bool)
+        straight = np.zeros(n, dtype=bool)
         if cfg.hold_on_nonpositive_a_max:
-            held = moving & ~snapped & (~(a_max > 0) | goal_covered | ~field_ok | ~converged)
+            failed = moving & ~snapped & (~(a_max > 0) | ~field_ok | ~converged)
+            held = failed | (moving & ~snapped & goal_covered)
+            if cfg.straight_when_field_fails and np.any(failed & ~goal_covered & ~inside):
+                straight = self._clear_straight_lines(snap, failed & ~goal_covered & ~inside)
+                held &= ~straight
         escaped_inside = moving & ~snapped & ~held & inside & cfg.escape_from_inside
         stagnant = moving & ~snapped & ~held & ~escaped_inside & field_ok
         stagnant &= speed < cfg.stagnation_speed_ratio * cfg.uniform_speed
@@ -448,22 +455,29 @@ class PanelMethodPlanner:
             yielded = self._passage_yield(snap, u, normal)
             normal &= ~yielded
             held |= yielded
-        scale, symmetry_slowed = _symmetry_factors(speed, normal, cfg.symmetry_rel_tol)
+        drive, drive_speed = u, speed
+        if cfg.walls_limit_u_max and snap.arena is not None and np.any(normal):
+            drive, drive_speed = self._wall_limited_field(u, speed, normal, snap)
+        scale, symmetry_slowed = _symmetry_factors(drive_speed, normal, cfg.symmetry_rel_tol)
 
         in_u_max = normal.copy()
         if not cfg.arrived_leave_u_max:
             in_u_max |= snap.arrived & np.isfinite(speed)
         velocities = np.zeros((n, 2))
         if np.any(in_u_max):
-            u_max = float(np.max(speed[in_u_max]))
+            u_max = float(np.max(drive_speed[in_u_max]))
             if u_max > 0:
-                velocities[normal] = (v_max[normal] * scale[normal] / u_max)[:, None] * u[normal]
+                factor = v_max[normal] * scale[normal] / u_max
+                velocities[normal] = factor[:, None] * drive[normal]
         if cfg.low_speed_hold_fraction > 0:
             slow = normal & (
                 np.hypot(velocities[:, 0], velocities[:, 1]) < cfg.low_speed_hold_fraction * v_max
             )
             velocities[slow] = 0.0
             held |= slow
+        if np.any(straight):
+            heading = to_goal[straight] / np.maximum(distance[straight], 1e-12)[:, None]
+            velocities[straight] = v_max[straight, None] * heading
         # Arrival snap: the step that lands on the goal, bounded by v_max * dt.
         if np.any(snapped):
             step = to_goal[snapped] / snap.dt
@@ -509,6 +523,7 @@ class PanelMethodPlanner:
             "goal_proxied": self._goal_proxied.copy(),
             "yielded": yielded,
             "dodged": dodged,
+            "straight": straight,
         }
         return PanelPlanResult(velocities=velocities, diagnostics=diagnostics)
 
@@ -578,6 +593,50 @@ class PanelMethodPlanner:
         result = np.zeros(len(u), dtype=bool)
         result[solved[asked][detour]] = True
         return result
+
+    def _clear_straight_lines(self, snap: _Snapshot, robots: np.ndarray) -> np.ndarray:
+        """(n,) bool: selected robots whose straight segment to the goal keeps out of every
+        other inflated body (obstacles, moving obstacles' swept regions, other robots)."""
+        bodies, _, robot_body, _, _ = self._last_build
+        rows = np.flatnonzero(robots)
+        clear = np.zeros(len(snap.positions), dtype=bool)
+        clear[rows] = segments_clear_of_bodies(
+            snap.positions[rows], snap.goals[rows], bodies, robot_body[rows]
+        )
+        return clear
+
+    def _wall_limited_field(
+        self, u: np.ndarray, speed: np.ndarray, robots: np.ndarray, snap: _Snapshot
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The field of the selected robots as the arena walls let them follow it.
+
+        A full-speed step along ``u`` is wall-limited (:func:`wall_limited_velocities`) and
+        scaled back to ``|u|``: the component into a wall within the buffer is removed, the
+        part along it kept. Other rows are returned unchanged.
+
+        Returns:
+            ``(u, |u|)``: (n, 2) m/s and (n,).
+        """
+        cfg = self.config
+        drive, drive_speed = u.copy(), speed.copy()
+        rows = np.flatnonzero(robots & (snap.max_speeds > 0) & (speed > 0))
+        if len(rows) == 0:
+            return drive, drive_speed
+        v_max = snap.max_speeds[rows]
+        full = (v_max / speed[rows])[:, None] * u[rows]
+        radii = 0.5 * np.hypot(snap.sizes[rows, 0], snap.sizes[rows, 1])
+        limited = wall_limited_velocities(
+            full,
+            snap.positions[rows],
+            radii,
+            snap.arena,
+            v_max,
+            cfg.wall_buffer_m,
+            cfg.wall_taper_m,
+        )
+        drive[rows] = (speed[rows] / v_max)[:, None] * limited
+        drive_speed[rows] = np.hypot(drive[rows, 0], drive[rows, 1])
+        return drive, drive_speed
 
     def _mover_dodges(self, snap: _Snapshot) -> tuple[np.ndarray, np.ndarray]:
         """Active robots in the path of a moving obstacle, and the unit direction each steps.

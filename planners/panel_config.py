@@ -49,6 +49,8 @@ _MODE_DEFAULTS: dict[str, dict[str, Any]] = {
         "yield_angle_deg": 60.0,
         "moving_lookahead_s": 1.0,
         "dodge_moving_obstacles": True,
+        "walls_limit_u_max": True,
+        "straight_when_field_fails": True,
     },
     "paper": {
         "inflation": "half_largest_dimension",
@@ -65,6 +67,8 @@ _MODE_DEFAULTS: dict[str, dict[str, Any]] = {
         "goal_proxy_margin_m": 0.0,
         "moving_lookahead_s": 0.0,
         "dodge_moving_obstacles": False,
+        "walls_limit_u_max": False,
+        "straight_when_field_fails": False,
     },
 }
 
@@ -114,6 +118,12 @@ class PanelConfig:
     """A robot whose field has ``a_max <= 0``, fails the convergence condition (also: a singular
     system) or whose goal is covered by another body holds still for the cycle (robust; spec §3
     fix 4)."""
+    straight_when_field_fails: bool | None = None
+    """A robot that would hold because its field fails (``a_max <= 0``, the convergence
+    condition fails, or a singular system) while its goal is free drives straight to the goal
+    at its v_max when that segment keeps out of every other inflated body, instead of holding
+    (robust; paper: off). A long constant-strength panel close to the goal (a goal just behind
+    a parked robot in a corridor) can make ``a_max`` negative although the way is clear."""
     symmetry_rel_tol: float | None = None
     """Relative tolerance on ``|u|`` for the symmetry step (robust 0.03; paper 0: exact
     equality; spec §3 fix 5)."""
@@ -140,6 +150,11 @@ class PanelConfig:
     would be hit if it stayed) steps aside at its full speed, across the obstacle's line of
     travel, whatever its field says (robust; paper: off). A moving obstacle is kinematic and
     cannot be stopped, so neither holding nor the slow inside escape is safe there."""
+    walls_limit_u_max: bool | None = None
+    """The symmetry step and the ``u_max`` normalisation see each field as the arena walls let
+    the robot follow it (a full-speed step along the field, wall-limited, scaled back to
+    ``|u|``), so a robot whose field points into a wall does not set everyone's pace and
+    freeze the others (robust; paper: off, and walls only limit the final velocities)."""
     wall_extension_m: float = 3.0
     """Static obstacles touching an arena wall are continued this far beyond it, metres (see
     :func:`wall_extensions`)."""
@@ -185,6 +200,8 @@ class PanelConfig:
             "hold_on_nonpositive_a_max",
             "escape_from_inside",
             "dodge_moving_obstacles",
+            "walls_limit_u_max",
+            "straight_when_field_fails",
         ):
             if not isinstance(getattr(self, name), bool | np.bool_):
                 raise ValueError(f"{name} must be a bool, got {getattr(self, name)!r}")

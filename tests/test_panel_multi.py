@@ -418,6 +418,71 @@ def test_a_robot_on_a_still_obstacles_centre_line_dodges_away_from_it() -> None:
     np.testing.assert_allclose(result.velocities[0], [0.2, 0.0], atol=1e-12)
 
 
+def test_a_robot_pressed_against_a_wall_does_not_set_everyones_pace() -> None:
+    # Robot 0 sits at the wall buffer with its goal beyond reach in the wall: its field (|u|
+    # ~ 34 m/s near the sink) points straight into the wall. Normalised by it, robot 1 would
+    # be slowed below the low-speed hold and everyone would stand still.
+    base = make_snapshot([(0.0, 1.84), (0.0, -1.5)], [(0.0, 1.99), (0.0, 0.5)], max_speed=0.2)
+    walled = WorldSnapshot(**{**base.__dict__, "walled": True, "arena": (-2.0, -2.0, 2.0, 2.0)})
+    fixed = PanelMethodPlanner().plan(walled)
+    assert not fixed.held[1]
+    assert np.hypot(*fixed.velocities[1]) == pytest.approx(0.2)
+    literal = PanelMethodPlanner(PanelConfig.robust(walls_limit_u_max=False)).plan(walled)
+    assert literal.held[1]
+    np.testing.assert_array_equal(literal.velocities[1], [0.0, 0.0])
+
+
+def test_a_failed_field_with_a_clear_way_drives_straight_to_the_goal() -> None:
+    # The end of a crossing run: seven robots parked on their goals at the arms' ends; robot 6
+    # is still in the junction. Its goal lies 7 cm from the inflated body of robot 7, parked
+    # 0.3 m beside it, and its field has a_max < 0, but the straight way up the arm is clear.
+    from panelnav.envs.scenario_library import load_scenario
+
+    scenario = load_scenario("crossing")
+    static = [np.asarray(polygon, float) for polygon in scenario.static_obstacles]
+    positions = [
+        (-1.7142, -0.1308),
+        (-1.7183, 0.1553),
+        (0.1364, -1.7162),
+        (-0.1569, -1.7134),
+        (1.7083, 0.1628),
+        (1.7133, -0.1378),
+        (0.0728, -0.2757),
+        (0.1429, 1.7093),
+    ]
+    headings = np.array([1.0, 1.0, -0.5, -0.5, 0.0, 0.0, 0.5, 0.5]) * math.pi
+    base = make_snapshot(
+        positions,
+        [robot.goal for robot in scenario.robots],
+        headings=headings,
+        static=static,
+        active=[i == 6 for i in range(8)],
+        arrived=[i != 6 for i in range(8)],
+        max_speed=0.2,
+    )
+    snapshot = WorldSnapshot(**{**base.__dict__, "walled": True, "arena": scenario.arena.bounds})
+    result = PanelMethodPlanner().plan(snapshot)
+    assert not result.a_max[6] > 0
+    assert result.straight[6] and not result.held[6]
+    direction = np.asarray(scenario.robots[6].goal) - np.asarray(positions[6])
+    expected = 0.2 * direction / np.hypot(*direction)
+    np.testing.assert_allclose(result.velocities[6], expected, atol=1e-9)
+    held = PanelMethodPlanner(PanelConfig.robust(straight_when_field_fails=False)).plan(snapshot)
+    assert held.held[6] and not held.straight[6]
+
+
+def test_segments_clear_of_bodies() -> None:
+    from panelnav.planners.geometry import segments_clear_of_bodies
+
+    square = box(0.0, 0.0, 1.0, 1.0)
+    starts = np.array([[-1.0, 0.5], [-1.0, 1.5], [-1.0, 0.5], [-1.0, 0.5]])
+    ends = np.array([[2.0, 0.5], [2.0, 1.5], [2.0, 0.5], [0.5, 0.5]])
+    ignore = np.array([-1, -1, 0, -1])
+    clear = segments_clear_of_bodies(starts, ends, [square], ignore)
+    # Through it; beside it; through it but it is the ignored body; ending inside it.
+    np.testing.assert_array_equal(clear, [False, True, True, False])
+
+
 def test_arena_walls_limit_the_approach_instead_of_enclosing_the_field() -> None:
     # A robot 0.2 m from the right wall whose goal lies beyond its reach along the wall.
     base = make_snapshot([(1.7, 0.0)], [(1.7, 1.5)], max_speed=0.2)
