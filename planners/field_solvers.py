@@ -132,7 +132,10 @@ class _RemovedBlockSolver:
         self.inverse_t = np.ascontiguousarray(inverse.T)
         self.own_index = own_index
         self.own_mask = own_mask
-        own_block = inverse[own_index[:, :, None], own_index[:, None, :]]
+        # Rows of M⁻ᵀ on every robot's own panels, (n, w, m): the Q blocks of the removal.
+        self.own_rows = self.inverse_t[own_index]
+        own_block = np.take_along_axis(self.own_rows, own_index[:, None, :], axis=2)
+        own_block = own_block.transpose(0, 2, 1)  # M⁻¹ on (own row, own column)
         self.own_block_inverse = _padded_inverse(own_block, own_mask)
         self.exposed_index = exposed_index
         self.exposed_mask = exposed_mask
@@ -166,8 +169,14 @@ class _RemovedBlockSolver:
         index, mask, _ = self._own(robot)
         full = self.inverse @ vector
         own_values = np.where(mask, vector[index], 0.0)
-        y = full[None, :] - np.einsum("cr,crm->cm", own_values, self.inverse_t[index])
+        y = full[None, :] - np.einsum("cr,crm->cm", own_values, self._own_rows_of(robot))
         return self._remove_block(y, robot)
+
+    def _own_rows_of(self, robot: np.ndarray) -> np.ndarray:
+        """:attr:`own_rows` of ``robot`` (no copy when ``robot`` is every robot in order)."""
+        if len(robot) == len(self.own_rows) and np.array_equal(robot, np.arange(len(robot))):
+            return self.own_rows
+        return self.own_rows[robot]
 
     def _own(self, robot: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         index = self.own_index[robot]
@@ -180,7 +189,7 @@ class _RemovedBlockSolver:
         index, mask, rows = self._own(robot)
         removed = np.where(mask, y[rows, index], 0.0)
         coefficient = np.einsum("crs,cs->cr", self.own_block_inverse[robot], removed)
-        y -= np.einsum("cr,crm->cm", coefficient, self.inverse_t[index])
+        y -= np.einsum("cr,crm->cm", coefficient, self._own_rows_of(robot))
         y[rows[mask], index[mask]] = 0.0
         return y
 
