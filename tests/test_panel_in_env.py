@@ -38,6 +38,8 @@ def run_panel(scenario: str, dynamics: str, mode: str = "robust", **params):
         diagnostics = policy.last_plan.diagnostics
         moving = live & ~diagnostics["held"] & ~diagnostics["snapped"]
         moving &= ~diagnostics["escaped_stagnation"] & ~diagnostics["escaped_inside"]
+        # Dodging a moving obstacle or driving a clear straight line is not following the field.
+        moving &= ~diagnostics["dodged"] & ~diagnostics["straight"]
         followed += int(moving.sum())
         unconverged += int((moving & ~diagnostics["converged"]).sum())
         _, _, terminations, _, infos = env.step(actions)
@@ -72,6 +74,7 @@ def test_panel_method_solves_the_paper_scenarios_without_contact(scenario, dynam
     [
         ("circle_swap", {"n": 8}),
         ("corridor_swap", {}),
+        ("crossing", {}),
         ("doorway", {}),
         ("random_clutter", {"seed": 3}),
     ],
