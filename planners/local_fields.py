@@ -1,33 +1,46 @@
 """Approximate batched fields for very many robots: nearest robots exactly, far ones as multipoles.
 
-The push ``a`` comes from the global flux budget, so the convergence condition of the whole
-field holds (spec §4). World frame, metres, seconds.
+Robot k's field keeps the obstacles and its nearest robots as one panel system (the obstacle
+block eliminated once for all fields, panel blocks shared between fields), the robots nearest
+its goal as panels each solved on its own, and every other robot body as the far field of its
+isolated solution, summed over square cells (one-level multipoles). The push ``a`` comes from
+the global flux budget, so the convergence condition of the whole field holds (spec §4).
+World frame, metres, seconds; matrices in single precision, solves in double.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg
 import scipy.spatial
 
-from panelnav.planners.fields import FieldBatch, FieldProblem, _free_velocity_batch
-from panelnav.planners.geometry import (
-    PanelArrays,
-    polygon_panels,
-    split_segments,
+from panelnav.planners.fields import (
+    FieldBatch,
+    FieldProblem,
+    _free_velocity_batch,
+    _no_panel_batch,
 )
+from panelnav.planners.geometry import polygon_panels, split_segments
 from panelnav.planners.panel import (
     TWO_PI,
     budget_terms,
     influence_matrices,
-    paired_velocity_influence,
 )
 
+MULTIPOLE_ORDER = 3
+"""Terms of each far-field cell's multipole expansion."""
+
+BODIES_PER_CELL = 4.0
+"""Mean number of robot bodies per far-field cell."""
+
+KERNEL_CHUNK = 1 << 16
+"""Matrix entries computed per pass of the single-precision influence kernel (fits in cache)."""
+
 # ---------------------------------------------------------------------------------------------
-# Approximate: nearest robots exactly, far robots as multipoles, a from the global budget
+# Isolated responses: every body alone, per unit push and per unit uniform stream
 # ---------------------------------------------------------------------------------------------
 
 
@@ -35,54 +48,121 @@ from panelnav.planners.panel import (
 class _IsolatedResponse:
     """Far-field response of each body on its own: per unit a and per unit uniform stream."""
 
-    centres: np.ndarray  # (B, 2) body centroids (of their control points)
-    kappa: np.ndarray  # (B,) L^T K L: Ω = -a κ + μ·w
-    mu: np.ndarray  # (B, 2) L^T K N
-    dipole_w: np.ndarray  # (B, 2, 2) first moment of λ per unit stream w
-    dipole_l: np.ndarray  # (B, 2) first moment of K L (per unit a, negated)
+    centres: np.ndarray  # (B, 2) body centroids (of their control points), metres
+    kappa: np.ndarray  # (B,) Lᵀ K L, metres: Ω = -a κ + μ·w
+    mu: np.ndarray  # (B, 2) Lᵀ K N, metres
+    dipole_w: np.ndarray  # (B, 2, 2) first moment of λ per unit stream w, m²
+    dipole_l: np.ndarray  # (B, 2) first moment of K L (per unit a, negated), m²
+
+
+@dataclass(frozen=True)
+class _Shapes:
+    """Every body as a rotated and translated copy of a canonical polygon, with the panels and
+    the inverse panel matrix ``K`` of each canonical polygon on its own."""
+
+    shape: np.ndarray  # (B,) canonical polygon of each body
+    rotation: np.ndarray  # (B, 2, 2) body frame = mean + rotation @ canonical
+    mean: np.ndarray  # (B, 2) mean vertex, metres
+    starts: np.ndarray  # (S, w, 2) canonical panel starts, metres (padded)
+    ends: np.ndarray  # (S, w, 2) canonical panel ends, metres
+    mask: np.ndarray  # (S, w) real panels
+    inverse: np.ndarray  # (S, w, w) K of each canonical polygon, zero off its panels
+
+    def panels(self, bodies: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """World-frame ``(starts, ends, mask)`` (..., w, 2) of the panels of ``bodies``."""
+        shape = self.shape[bodies]
+        rotation = self.rotation[bodies][..., None, :, :]
+        mean = self.mean[bodies][..., None, :]
+
+        def place(points: np.ndarray) -> np.ndarray:
+            x, y = points[..., 0], points[..., 1]
+            px = mean[..., 0] + rotation[..., 0, 0] * x + rotation[..., 0, 1] * y
+            py = mean[..., 1] + rotation[..., 1, 0] * x + rotation[..., 1, 1] * y
+            return np.stack([px, py], axis=-1)
+
+        return place(self.starts[shape]), place(self.ends[shape]), self.mask[shape]
+
+
+def _canonical_panels(
+    polygons: list[np.ndarray], max_panel_length: float | None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Padded ``(starts (S, w, 2), ends, mask (S, w))`` of the edges of each polygon, split to
+    ``max_panel_length``."""
+    sets = []
+    for polygon in polygons:
+        if max_panel_length is None:
+            sets.append((polygon, np.roll(polygon, -1, axis=0)))
+        else:
+            panels = polygon_panels([polygon], max_panel_length)
+            sets.append((panels.starts, panels.ends))
+    width = max(len(a) for a, _ in sets)
+    starts = np.zeros((len(sets), width, 2))
+    ends = np.zeros((len(sets), width, 2))
+    mask = np.zeros((len(sets), width), dtype=bool)
+    for i, (a, b) in enumerate(sets):
+        starts[i, : len(a)], ends[i, : len(b)], mask[i, : len(a)] = a, b, True
+    return starts, ends, mask
 
 
 def _isolated_responses(
-    bodies: tuple[np.ndarray, ...], which: np.ndarray, max_panel_length: float | None
-) -> _IsolatedResponse:
-    """Solve each selected body alone for a unit push and a unit uniform stream."""
-    count = len(which)
-    centres = np.zeros((count, 2))
-    kappa = np.zeros(count)
-    mu = np.zeros((count, 2))
-    dipole_w = np.zeros((count, 2, 2))
-    dipole_l = np.zeros((count, 2))
-    groups: dict[int, list[int]] = {}
-    panel_sets: dict[int, PanelArrays] = {}
-    for i, b in enumerate(which):
-        if max_panel_length is None:
-            groups.setdefault(len(bodies[b]), []).append(i)
-        else:
-            panel_sets[i] = polygon_panels([bodies[b]], max_panel_length)
-            groups.setdefault(-panel_sets[i].count, []).append(i)
-    for key, members in groups.items():
-        idx = np.array(members)
-        if key > 0:
-            starts = np.stack([bodies[which[i]] for i in members])  # (g, size, 2)
-            ends = np.roll(starts, -1, axis=1)
-        else:
-            starts = np.stack([panel_sets[i].starts for i in members])
-            ends = np.stack([panel_sets[i].ends for i in members])
-        delta = ends - starts
-        lengths = np.hypot(delta[..., 0], delta[..., 1])
-        normals = np.stack([delta[..., 1], -delta[..., 0]], axis=-1) / lengths[..., None]
-        mids = 0.5 * (starts + ends)
-        matrix = influence_matrices(starts, ends)
-        rhs = np.concatenate([lengths[..., None], normals], axis=2)  # (g, size, 3)
-        solved = np.linalg.solve(matrix, rhs)
-        centre = (lengths[..., None] * mids).sum(axis=1) / lengths.sum(axis=1)[:, None]
-        arm = (mids - centre[:, None, :]) * lengths[..., None]  # (g, size, 2)
-        centres[idx] = centre
-        kappa[idx] = np.einsum("gs,gs->g", lengths, solved[..., 0])
-        mu[idx] = np.einsum("gs,gsj->gj", lengths, solved[..., 1:])
-        dipole_l[idx] = np.einsum("gsi,gs->gi", arm, solved[..., 0])
-        dipole_w[idx] = np.einsum("gsi,gsj->gij", arm, solved[..., 1:])
-    return _IsolatedResponse(centres, kappa, mu, dipole_w, dipole_l)
+    bodies: tuple[np.ndarray, ...], max_panel_length: float | None
+) -> tuple[_IsolatedResponse, _Shapes]:
+    """Every body alone, solved once per shape: bodies equal up to a translation and a rotation
+    share the solution of a canonical copy (first edge along +x, mean vertex at the origin),
+    rotated back."""
+    count = len(bodies)
+    sizes = np.array([len(b) for b in bodies])
+    shape = np.zeros(count, dtype=int)
+    rotation = np.zeros((count, 2, 2))
+    mean = np.zeros((count, 2))
+    canonical_polygons: list[np.ndarray] = []
+    for size in np.unique(sizes):
+        members = np.flatnonzero(sizes == size)
+        poly = np.stack([bodies[i] for i in members])
+        mean[members] = poly.mean(axis=1)
+        edge = poly[:, 1] - poly[:, 0]
+        angle = np.arctan2(edge[:, 1], edge[:, 0])
+        cos, sin = np.cos(angle), np.sin(angle)
+        rotation[members] = np.stack([np.stack([cos, -sin], -1), np.stack([sin, cos], -1)], -2)
+        canonical = (poly - mean[members][:, None]) @ rotation[members]
+        key = np.round(canonical.reshape(len(members), -1) * 1e9).astype(np.int64)
+        _, first, inverse = np.unique(key, axis=0, return_index=True, return_inverse=True)
+        shape[members] = len(canonical_polygons) + inverse.reshape(-1)
+        canonical_polygons.extend(canonical[first])
+    starts, ends, mask = _canonical_panels(canonical_polygons, max_panel_length)
+    ends = np.where(mask[..., None], ends, starts + np.array([1.0, 0.0]))
+    delta = ends - starts
+    lengths = np.where(mask, np.hypot(delta[..., 0], delta[..., 1]), 0.0)
+    normals = (
+        np.stack([delta[..., 1], -delta[..., 0]], axis=-1)
+        / np.hypot(delta[..., 0], delta[..., 1])[..., None]
+    )
+    mids = 0.5 * (starts + ends)
+    pair = mask[:, :, None] & mask[:, None, :]
+    eye = np.eye(mask.shape[1], dtype=bool)[None]
+    matrix = np.where(pair, influence_matrices(starts, ends), np.where(eye, 1.0, 0.0))
+    inverse = np.where(pair, np.linalg.inv(matrix), 0.0)
+    rhs = np.concatenate([lengths[..., None], normals * mask[..., None]], axis=2)
+    solved = inverse @ rhs  # (S, w, 3)
+    centre = (lengths[..., None] * mids).sum(axis=1) / lengths.sum(axis=1)[:, None]
+    arm = (mids - centre[:, None, :]) * lengths[..., None]
+    kappa = np.einsum("gs,gs->g", lengths, solved[..., 0])
+    mu = np.einsum("gs,gsj->gj", lengths, solved[..., 1:])
+    dipole_l = np.einsum("gsi,gs->gi", arm, solved[..., 0])
+    dipole_w = np.einsum("gsi,gsj->gij", arm, solved[..., 1:])
+    response = _IsolatedResponse(
+        centres=mean + (rotation @ centre[shape][..., None])[..., 0],
+        kappa=kappa[shape],
+        mu=(rotation @ mu[shape][..., None])[..., 0],
+        dipole_w=rotation @ dipole_w[shape] @ rotation.transpose(0, 2, 1),
+        dipole_l=(rotation @ dipole_l[shape][..., None])[..., 0],
+    )
+    return response, _Shapes(shape, rotation, mean, starts, ends, mask, inverse)
+
+
+# ---------------------------------------------------------------------------------------------
+# Exact bodies and their panels
+# ---------------------------------------------------------------------------------------------
 
 
 def _vertex_means(polygons: tuple[np.ndarray, ...]) -> np.ndarray:
@@ -95,180 +175,604 @@ def _vertex_means(polygons: tuple[np.ndarray, ...]) -> np.ndarray:
 
 
 def _nearest_other_bodies(
-    centres: np.ndarray,
+    tree: scipy.spatial.cKDTree | None,
     candidates: np.ndarray,
     points: np.ndarray,
     own: np.ndarray,
     count: int,
 ) -> np.ndarray:
     """(n, count) the ``count`` candidate bodies nearest to each point, excluding ``own[k]``;
-    -1 where there are fewer."""
+    -1 where there are fewer. ``tree`` holds the candidates' centres."""
     count = min(count, max(len(candidates) - 1, 0))
-    if count <= 0:
+    if count <= 0 or tree is None:
         return np.full((len(points), 1), -1)
-    tree = scipy.spatial.cKDTree(centres[candidates])
     _, found = tree.query(points, k=min(count + 1, len(candidates)))
     found = candidates[np.asarray(found).reshape(len(points), -1)]
     order = np.argsort(found == own[:, None], axis=1, kind="stable")
     return np.take_along_axis(found, order, axis=1)[:, :count]
 
 
-def solve_fields_local(
-    problem: FieldProblem, neighbours: int = 8, goal_neighbours: int = 4
-) -> FieldBatch:
-    """Approximate fields for very many robots (spec §4: neighbours exactly, far field, a
-    from the global budget).
+def _exact_sets(
+    problem: FieldProblem, neighbours: int, goal_neighbours: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Robot bodies kept exactly: ``(near (n, k1), goal (n, k2))`` body indices, -1 padded.
 
-    Robot k's field keeps every obstacle body, its ``neighbours`` nearest robots and the
-    ``goal_neighbours`` robots nearest to its goal exactly (their union-boundary pieces not
-    covered by another exactly-kept body); bodies near the goal sit in the sink's strongly
-    varying field, where a multipole in a uniform stream is a poor model. Every other robot
-    body b is replaced by the far field of its isolated solution (one small solve per body):
-    a source ``Ω_b = μ_b·w - a κ_b`` and the dipole of its strengths, where the stream ``w`` at
-    b is robot k's free stream plus the outflow of all other bodies (each a source ``-a κ``).
-    The exact panels see the far field at the robot as a uniform stream. The push ``a`` comes
-    from the global budget: ``a_max = (g + Lᵀ K W + Σ_far μ_b·w) / (Lᵀ K L' + Σ_far κ_b)``, so
-    the total flux obeys the convergence condition of the whole field. Local systems and pair
-    sums run in single precision.
+    ``near``: the ``neighbours`` robot bodies nearest each robot; ``goal``: the
+    ``goal_neighbours`` nearest its goal, less those already in ``near`` (own body excluded).
+    """
+    robot_bodies = np.flatnonzero(problem.body_robot >= 0)
+    centres = _vertex_means(problem.bodies)
+    own = problem.robot_body
+    tree = scipy.spatial.cKDTree(centres[robot_bodies]) if len(robot_bodies) else None
+    near = _nearest_other_bodies(tree, robot_bodies, problem.positions, own, neighbours)
+    goal = _nearest_other_bodies(tree, robot_bodies, problem.goals, own, goal_neighbours)
+    duplicate = (goal[:, :, None] == near[:, None, :]).any(axis=2)
+    return near, np.where(duplicate, -1, goal)
 
-    Measured against :func:`solve_fields_block` on the benchmark layouts (200 robots, 8 + 4
-    neighbours, fields the coordinator follows): median direction error below 1°, max a few
-    degrees. Cost O(n (k m_k² + n)), dominated by the n batched local systems.
+
+@dataclass(frozen=True)
+class _PanelTable:
+    """Every panel of every union piece (split to ``max_panel_length``), body by body."""
+
+    starts: np.ndarray  # (p, 2) metres
+    ends: np.ndarray  # (p, 2) metres
+    mids: np.ndarray  # (p, 2) control points, metres
+    normals: np.ndarray  # (p, 2) outward unit normals
+    lengths: np.ndarray  # (p,) metres
+    piece: np.ndarray  # (p,) piece each panel lies on
+    hidden: np.ndarray  # (p,) covered by an obstacle body: in no field
+    slots: np.ndarray  # (B, w) panels of each body, -1 past its last
+    obstacle: np.ndarray  # (m_o,) panels of obstacle bodies not covered by an obstacle
+    cover_offset: np.ndarray  # (pieces + 1,) CSR offsets of each piece's robot coverers
+    cover_robot: np.ndarray  # robot bodies covering each piece (CSR values)
+
+
+def _panel_table(problem: FieldProblem) -> _PanelTable:
+    """Split every piece into panels and index them per body and per covering robot body."""
+    pieces = problem.pieces
+    starts, ends, parent = split_segments(pieces.starts, pieces.ends, problem.max_panel_length)
+    delta = ends - starts
+    lengths = np.hypot(delta[:, 0], delta[:, 1])
+    normals = np.stack([delta[:, 1], -delta[:, 0]], axis=1) / lengths[:, None]
+    body = pieces.body_index[parent]
+    n_bodies = len(problem.bodies)
+    is_obstacle = problem.body_robot < 0
+    by_obstacle = is_obstacle[pieces.cover_body]
+    static = np.zeros(pieces.count, dtype=bool)
+    static[pieces.cover_piece[by_obstacle]] = True
+    by_robot = ~by_obstacle
+    counts = np.bincount(pieces.cover_piece[by_robot], minlength=pieces.count)
+    offset = np.concatenate([[0], np.cumsum(counts)])
+    per_body = np.bincount(body, minlength=n_bodies)
+    width = max(int(per_body.max()) if len(per_body) else 0, 1)
+    rank = np.arange(len(body)) - (np.cumsum(per_body) - per_body)[body]
+    slots = np.full((n_bodies, width), -1)
+    slots[body, rank] = np.arange(len(body))
+    hidden = static[parent]
+    return _PanelTable(
+        starts=starts,
+        ends=ends,
+        mids=0.5 * (starts + ends),
+        normals=normals,
+        lengths=lengths,
+        piece=parent,
+        hidden=hidden,
+        slots=slots,
+        obstacle=np.flatnonzero(is_obstacle[body] & ~hidden),
+        cover_offset=offset,
+        cover_robot=pieces.cover_body[by_robot],
+    )
+
+
+def _covered_by(
+    table: _PanelTable, panels: np.ndarray, rows: np.ndarray, exact: np.ndarray
+) -> np.ndarray:
+    """(c,) whether panel ``panels[j]`` is covered by an exact body ``exact[rows[j]]``."""
+    piece = table.piece[panels]
+    count = table.cover_offset[piece + 1] - table.cover_offset[piece]
+    owner = np.repeat(np.arange(len(panels)), count)
+    local = np.arange(int(count.sum())) - np.repeat(np.cumsum(count) - count, count)
+    coverer = table.cover_robot[table.cover_offset[piece][owner] + local]
+    inside = (exact[rows[owner]] == coverer[:, None]).any(axis=1)
+    return np.bincount(owner, weights=inside, minlength=len(panels)) > 0
+
+
+@dataclass(frozen=True)
+class _Group:
+    """One group of exact panels per field, packed to the front of each row."""
+
+    index: np.ndarray  # (n, W) panel ids (0 where masked)
+    mask: np.ndarray  # (n, W)
+
+
+def _group(table: _PanelTable, bodies: np.ndarray, exact: np.ndarray) -> _Group:
+    """The panels of bodies ``bodies`` (n, k) in each field, less those covered by an obstacle
+    or by an exact body ``exact`` (n, e) of that field."""
+    n, k = bodies.shape
+    index = np.where(bodies[:, :, None] >= 0, table.slots[np.maximum(bodies, 0)], -1)
+    index = index.reshape(n, k * table.slots.shape[1])
+    mask = index >= 0
+    index = np.maximum(index, 0)
+    mask &= ~table.hidden[index]
+    piece = table.piece[index]
+    rows, cols = np.nonzero(mask & (table.cover_offset[piece + 1] > table.cover_offset[piece]))
+    if len(rows):
+        covered = _covered_by(table, index[rows, cols], rows, exact)
+        mask[rows[covered], cols[covered]] = False
+    order = np.argsort(~mask, axis=1, kind="stable")
+    width = int(mask.sum(axis=1).max())
+    index = np.take_along_axis(index, order, axis=1)[:, :width]
+    mask = np.take_along_axis(mask, order, axis=1)[:, :width]
+    return _Group(np.where(mask, index, 0), mask)
+
+
+def _buckets(counts: np.ndarray) -> list[tuple[np.ndarray, int]]:
+    """Fields grouped by panel count for batched solves: ``[(rows, width), ...]``; most fields
+    share the common width, the few with more panels get a second batch."""
+    rows = np.flatnonzero(counts > 0)
+    if len(rows) == 0:
+        return []
+    common = int(np.quantile(counts[rows], 0.9, method="higher"))
+    small = rows[counts[rows] <= common]
+    large = rows[counts[rows] > common]
+    result = [(small, common)]
+    if len(large):
+        result.append((large, int(counts[large].max())))
+    return result
+
+
+# ---------------------------------------------------------------------------------------------
+# Panel influences
+# ---------------------------------------------------------------------------------------------
+
+
+def _entries(
+    target: tuple[np.ndarray, ...], source: tuple[np.ndarray, ...], out: np.ndarray
+) -> None:
+    """Entries ``J_ij = (1/2π) [ln(r1/r2) t_j·n_i + β n_j·n_i]`` (spec §1) into ``out``.
+
+    ``target = (p_x, p_y, n_x, n_y)``: control points and unit normals; ``source = (A_x, A_y,
+    B_x, B_y, t_x, t_y)``: panel ends and unit tangents. All are single-precision arrays that
+    broadcast to ``out.shape``. A control point on a panel gets the outside limit β = +π.
+    """
+    px, py, nx, ny = target
+    ax, ay, bx, by, tx, ty = source
+    f32 = np.float32
+    ux = px - ax  # p - A
+    uy = py - ay
+    vx = px - bx  # p - B
+    vy = py - by
+    dot = ux * vx  # (p - A)·(p - B)
+    dot += uy * vy
+    cross = uy * vx  # η L
+    cross -= ux * vy
+    cross += f32(0.0)  # -0 -> +0: atan2 gives +π on the panel
+    ratio = ux * ux
+    ratio += uy * uy
+    vx *= vx
+    vy *= vy
+    vx += vy
+    ratio /= vx
+    log_ratio = np.log(ratio, out=ratio)
+    beta = np.arctan2(cross, dot, out=cross)
+    scale = f32(1.0 / TWO_PI)
+    tn = (tx * (0.5 * scale)) * nx  # t_j·n_i / 4π
+    tn += (ty * (0.5 * scale)) * ny
+    nn = (ty * scale) * nx  # n_j·n_i / 2π
+    nn -= (tx * scale) * ny
+    log_ratio *= tn
+    beta *= nn
+    np.add(beta, log_ratio, out=out)
+
+
+def _single(x: np.ndarray) -> np.ndarray:
+    return np.asarray(x, dtype=np.float32)
+
+
+def _panel_terms(
+    mids: np.ndarray, normals: np.ndarray, starts: np.ndarray, ends: np.ndarray
+) -> tuple[tuple[np.ndarray, ...], tuple[np.ndarray, ...]]:
+    """Single-precision target and source components of :func:`_entries`, arrays (..., 2)."""
+    mids, normals, starts, ends = (_single(x) for x in (mids, normals, starts, ends))
+    delta = ends - starts
+    length = np.hypot(delta[..., 0], delta[..., 1])
+    tx, ty = delta[..., 0] / length, delta[..., 1] / length
+    target = (mids[..., 0], mids[..., 1], normals[..., 0], normals[..., 1])
+    source = (starts[..., 0], starts[..., 1], ends[..., 0], ends[..., 1], tx, ty)
+    return target, source
+
+
+def _normal_influence(
+    mids: np.ndarray, normals: np.ndarray, starts: np.ndarray, ends: np.ndarray, diagonal: bool
+) -> np.ndarray:
+    """(c, m_t, m_s) single-precision entries of ``J`` (:func:`_entries`) of target control
+    points against source panels, computed in cache-sized passes.
 
     Args:
-        problem: the fields to solve.
-        neighbours: number of robot bodies nearest to the robot kept exactly.
-        goal_neighbours: number of robot bodies nearest to the robot's goal kept exactly.
+        mids: (c, m_t, 2) control points, metres.
+        normals: (c, m_t, 2) their unit normals.
+        starts: (c, m_s, 2) panel starts, metres.
+        ends: (c, m_s, 2) panel ends, metres (no zero-length panels).
+        diagonal: targets and sources are the same panels; the diagonal is 1/2.
+    """
+    target, source = _panel_terms(mids, normals, starts, ends)
+    count, m_t = target[0].shape
+    m_s = source[0].shape[1]
+    out = np.empty((count, m_t, m_s), dtype=np.float32)
+    step = max(1, KERNEL_CHUNK // max(m_t * m_s, 1))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        for lo in range(0, count, step):
+            k = slice(lo, lo + step)
+            _entries(
+                tuple(x[k, :, None] for x in target), tuple(x[k, None, :] for x in source), out[k]
+            )
+    if diagonal:
+        idx = np.arange(m_t)
+        out[:, idx, idx] = np.float32(0.5)
+    return out
+
+
+def _cross_influence(
+    mids: np.ndarray, normals: np.ndarray, starts: np.ndarray, ends: np.ndarray, by_target: bool
+) -> np.ndarray:
+    """(m_t, m_s) single-precision entries of ``J`` (:func:`_entries`) of control points
+    (m_t, 2) against panels (m_s, 2), with the longer of the two axes innermost
+    (``by_target``: the targets)."""
+    target, source = _panel_terms(mids, normals, starts, ends)
+    if by_target:
+        out = np.empty((len(source[0]), len(target[0])), dtype=np.float32)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            _entries(tuple(x[None, :] for x in target), tuple(x[:, None] for x in source), out)
+        return out.T
+    out = np.empty((len(target[0]), len(source[0])), dtype=np.float32)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        _entries(tuple(x[:, None] for x in target), tuple(x[None, :] for x in source), out)
+    return out
+
+
+def _block_influence(target: np.ndarray, source: np.ndarray) -> np.ndarray:
+    """(w, w, U) entries of ``J`` for U small blocks, the block index last so that every pass
+    runs over long rows.
+
+    Args:
+        target: (4, w, U) components ``(p_x, p_y, n_x, n_y)`` of the blocks' control points.
+        source: (6, w, U) components ``(A_x, A_y, B_x, B_y, t_x, t_y)`` of their panels.
+    """
+    w, count = target.shape[1], target.shape[2]
+    out = np.empty((w, w, count), dtype=np.float32)
+    step = max(1, KERNEL_CHUNK // max(w * w, 1))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        for lo in range(0, count, step):
+            k = slice(lo, lo + step)
+            _entries(tuple(target[:, :, None, k]), tuple(source[:, None, :, k]), out[..., k])
+    return out
+
+
+def _body_components(
+    table: _PanelTable, bodies: np.ndarray, width: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Single-precision ``(target (4, w, B), source (6, w, B))`` components of
+    :func:`_entries` for the first ``width`` panel slots of every body (-1 slots: panel 0)."""
+    slots = np.maximum(table.slots[:, :width], 0).T  # (w, B)
+    target, source = _panel_terms(
+        table.mids[slots], table.normals[slots], table.starts[slots], table.ends[slots]
+    )
+    return np.stack(target), np.stack(source)
+
+
+def _panel_velocity(
+    starts: np.ndarray,
+    ends: np.ndarray,
+    mask: np.ndarray,
+    strengths: np.ndarray,
+    points: np.ndarray,
+    derivative: bool = True,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Complex velocity ``u_x - i u_y`` of panels and its derivative d/dz at one point per row.
+
+    A panel from A to B with strength λ gives ``-(λ/2π) e^{-iθ} log((z - A)/(z - B))``.
+
+    Args:
+        starts: (n, m, 2) panel starts, metres.
+        ends: (n, m, 2) panel ends, metres.
+        mask: (n, m) real panels (the others are ignored).
+        strengths: (n, m, c) strength columns, m/s.
+        points: (n, 2) evaluation points, metres (not on a panel).
+        derivative: also compute d/dz (else it is returned as zeros).
 
     Returns:
-        The approximate batch; ``condition`` is NaN (not estimated).
+        ``(w, dw)``, each (n, c) complex: m/s and 1/s.
     """
-    n = problem.n_fields
-    if n == 0:
-        empty = np.zeros(0)
-        return FieldBatch(np.zeros((0, 2)), empty, empty, empty, empty, np.zeros(0, int))
-    pieces = problem.pieces
-    uniform, strength, ratio = problem.uniform_speed, problem.goal_strength, problem.ratio
-    alphas = problem.alphas
-    n_bodies = len(problem.bodies)
-    is_robot_body = problem.body_robot >= 0
-    robot_bodies = np.flatnonzero(is_robot_body)
-    # Nearest robot bodies of every solved robot and of its goal (its own body excluded).
-    centres = _vertex_means(problem.bodies)
-    exact_body = np.zeros((n, n_bodies), dtype=bool)
-    exact_body[:, ~is_robot_body] = True
-    for points, count in ((problem.positions, neighbours), (problem.goals, goal_neighbours)):
-        near = _nearest_other_bodies(centres, robot_bodies, points, problem.robot_body, count)
-        rows = np.repeat(np.arange(n), near.shape[1])
-        valid = near.ravel() >= 0
-        exact_body[rows[valid], near.ravel()[valid]] = True
-    own = problem.robot_body
-    has_own = own >= 0
-    exact_body[np.flatnonzero(has_own), own[has_own]] = False
-    # Pieces of robot k's exact bodies that no exact body of robot k covers.
-    robot_of_pair, piece_of_pair = np.nonzero(exact_body[:, pieces.body_index])
-    counts = np.bincount(robot_of_pair, minlength=n)
-    width = max(int(counts.max()) if len(counts) else 0, 1)
-    slot_of_pair = np.arange(len(robot_of_pair)) - np.repeat(np.cumsum(counts) - counts, counts)
-    piece_table = np.zeros((n, width), dtype=int)
-    piece_mask = np.zeros((n, width), dtype=bool)
-    piece_table[robot_of_pair, slot_of_pair] = piece_of_pair
-    piece_mask[robot_of_pair, slot_of_pair] = True
-    if len(pieces.cover_piece):
-        cover_count = pieces.cover_count
-        cover_offset = np.cumsum(cover_count) - cover_count
-        flat_robot, flat_slot = np.nonzero(piece_mask & (cover_count[piece_table] > 0))
-        flat_piece = piece_table[flat_robot, flat_slot]
-        per = cover_count[flat_piece]
-        owner = np.repeat(np.arange(len(flat_piece)), per)
-        local = np.arange(int(per.sum())) - np.repeat(np.cumsum(per) - per, per)
-        coverer = pieces.cover_body[cover_offset[flat_piece][owner] + local]
-        hidden = exact_body[flat_robot[owner], coverer]
-        covered = np.bincount(owner, weights=hidden, minlength=len(flat_piece)) > 0
-        piece_mask[flat_robot[covered], flat_slot[covered]] = False
-    # Local panels, padded per robot: kept pieces first, then as little padding as possible.
-    order = np.argsort(~piece_mask, axis=1, kind="stable")
-    width = max(int(piece_mask.sum(axis=1).max()), 1)
-    piece_table = np.take_along_axis(piece_table, order, axis=1)[:, :width]
-    piece_mask = np.take_along_axis(piece_mask, order, axis=1)[:, :width]
-    starts = pieces.starts[piece_table]
-    ends = pieces.ends[piece_table]
-    if problem.max_panel_length is not None:
-        starts, ends, piece_mask = _split_padded(starts, ends, piece_mask, problem.max_panel_length)
-    ends = np.where(piece_mask[..., None], ends, starts + np.array([1.0, 0.0]))
-    delta = ends - starts
-    lengths = np.hypot(delta[..., 0], delta[..., 1])
-    tangents = delta / lengths[..., None]
-    normals = np.stack([tangents[..., 1], -tangents[..., 0]], axis=-1)
-    mids = 0.5 * (starts + ends)
-    # Single precision: the local systems are small and well conditioned, and the model is an
-    # approximation already.
-    f32 = np.float32
-    matrix = influence_matrices(starts.astype(f32), ends.astype(f32))
-    pair = piece_mask[:, :, None] & piece_mask[:, None, :]
-    eye = np.eye(matrix.shape[-1], dtype=bool)[None]
-    matrix = np.where(pair, matrix, np.where(eye, f32(1.0), f32(0.0)))
-    # Far robots: isolated multipoles in each robot's free stream.
-    far_bodies = np.zeros((n, n_bodies), dtype=bool)
-    far_bodies[:, robot_bodies] = True
-    far_bodies &= ~exact_body
-    far_bodies[np.flatnonzero(has_own), own[has_own]] = False
-    zero = np.zeros(n, dtype=complex)
-    far = _FarField(np.zeros(n), np.zeros(n), zero, zero, zero, zero)
-    if len(robot_bodies):
-        everything = np.arange(n_bodies)
-        response = _isolated_responses(problem.bodies, everything, problem.max_panel_length)
-        collective = _collective_stream(response)[robot_bodies]
-        robots_only = _IsolatedResponse(
-            *(getattr(response, f.name)[robot_bodies] for f in dataclasses.fields(response))
-        )
-        far = _far_field(
-            problem, alphas, robots_only, far_bodies[:, robot_bodies], uniform, strength, collective
-        )
-    far_lkw, far_lkl = far.lkw, far.lkl
-    # Exact panels see the free stream plus the far field, linearised about the robot:
-    # J λ = W + n·u0 - a (L + n·u1).
-    panel_u0, panel_u1 = far.at(mids - problem.positions[:, None, :])
-    free_local = _free_velocity_batch(mids, problem.goals, alphas, uniform, strength) + panel_u0
-    w_local = np.where(piece_mask, np.einsum("kmi,kmi->km", free_local, normals), 0.0)
-    l_local = np.where(piece_mask, lengths, 0.0)
-    l_shifted = l_local + np.where(piece_mask, np.einsum("kmi,kmi->km", normals, panel_u1), 0.0)
-    rhs = np.stack([w_local, l_shifted], axis=-1).astype(f32)
-    solved = np.linalg.solve(matrix, rhs).astype(float)
-    lkw = np.einsum("km,km->k", l_local, solved[..., 0])
-    lkl = np.einsum("km,km->k", l_local, solved[..., 1])
-    velocity = _free_velocity_batch(problem.positions, problem.goals, alphas, uniform, strength)
+    n, m = mask.shape
+    columns = strengths.shape[-1]
+    w = np.zeros((n, columns), dtype=complex)
+    dw = np.zeros((n, columns), dtype=complex)
+    if m == 0:
+        return w, dw
     with np.errstate(divide="ignore", invalid="ignore"):
-        a_max, a = budget_terms(lkw + far_lkw, lkl + far_lkl, strength, ratio)
-    has_panels = lkl + far_lkl != 0
-    a_max = np.where(has_panels, a_max, np.inf)
-    a = np.where(has_panels, a, 0.0)
-    strengths = solved[..., 0] - a[:, None] * solved[..., 1]
-    omega = np.einsum("km,km->k", l_local, strengths) + far_lkw - a * far_lkl
-    influence = paired_velocity_influence(problem.positions[:, None, :], starts, ends)
-    influence = np.where(piece_mask[..., None], influence, 0.0)
-    velocity = velocity + np.einsum("kmi,km->ki", influence, strengths)
-    far_u0, far_u1 = far.at(np.zeros((n, 2)))
-    velocity = velocity + far_u0 - a[:, None] * far_u1
-    n_panels = piece_mask.sum(axis=1)
-    return FieldBatch(velocity, a_max, a, omega, np.full(n, np.nan), n_panels)
+        for k in _row_chunks(n, m):
+            w[k], dw[k] = _panel_velocity_rows(
+                starts[k], ends[k], mask[k], strengths[k], points[k], derivative
+            )
+    return w, dw
 
 
-def _split_padded(
-    starts: np.ndarray, ends: np.ndarray, mask: np.ndarray, max_length: float
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """:func:`split_segments` applied to every row of padded (n, w, 2) piece tables."""
-    rows = []
-    for k in range(len(starts)):
-        s, e, _ = split_segments(starts[k][mask[k]], ends[k][mask[k]], max_length)
-        rows.append((s, e))
-    width = max(max(len(s) for s, _ in rows), 1)
-    out_s = np.zeros((len(starts), width, 2))
-    out_e = np.zeros((len(starts), width, 2))
-    out_m = np.zeros((len(starts), width), dtype=bool)
-    for k, (s, e) in enumerate(rows):
-        out_s[k, : len(s)], out_e[k, : len(e)], out_m[k, : len(s)] = s, e, True
-    return out_s, out_e, out_m
+def _panel_velocity_rows(
+    starts: np.ndarray,
+    ends: np.ndarray,
+    mask: np.ndarray,
+    strengths: np.ndarray,
+    points: np.ndarray,
+    derivative: bool,
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_panel_velocity` on one chunk of rows, by real single-precision arithmetic on
+    the offsets from the point."""
+    f32 = np.float32
+    px, py = points[:, 0:1], points[:, 1:2]
+    ax, ay = (px - starts[..., 0]).astype(f32), (py - starts[..., 1]).astype(f32)  # z - A
+    bx, by = (px - ends[..., 0]).astype(f32), (py - ends[..., 1]).astype(f32)  # z - B
+    dx, dy = ax - bx, ay - by  # B - A
+    scale = np.where(mask, f32(-1.0 / TWO_PI) / np.hypot(dx, dy), f32(0.0))
+    ra = ax * ax
+    ra += ay * ay
+    rb = bx * bx
+    rb += by * by
+    log_ratio = f32(0.5) * np.log(np.where(mask, ra / rb, f32(1.0)))
+    angle = np.arctan2(ay * bx - ax * by, ax * bx + ay * by)
+    # coefficient -(λ/2π) e^{-iθ} = scale λ (dx - i dy); log((z-A)/(z-B)) = log_ratio + i angle
+    cr, ci = scale * dx, -scale * dy
+    gr = cr * log_ratio - ci * angle
+    gi = cr * angle + ci * log_ratio
+    single = strengths.astype(f32)
+    w = np.einsum("km,kmc->kc", gr, single) + 1j * np.einsum("km,kmc->kc", gi, single)
+    if not derivative:
+        return w, np.zeros_like(w)
+    # d/dz log((z-A)/(z-B)) = 1/(z-A) - 1/(z-B)
+    ra = np.where(mask, ra, f32(1.0))
+    rb = np.where(mask, rb, f32(1.0))
+    hr = ax / ra - bx / rb
+    hi = by / rb - ay / ra
+    dr = cr * hr - ci * hi
+    di = cr * hi + ci * hr
+    dw = np.einsum("km,kmc->kc", dr, single) + 1j * np.einsum("km,kmc->kc", di, single)
+    return w, dw
+
+
+# ---------------------------------------------------------------------------------------------
+# Obstacles, eliminated by a Schur complement; the robot groups
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class _Obstacles:
+    """The obstacle panels of every field, eliminated from its robot-panel systems.
+
+    Fields whose exact robot bodies cover obstacle panels (``special``) get their own
+    inverse of the obstacle block with those panels taken out. Panel tables have one extra
+    zero row at index ``p`` (the number of panels) for padding.
+    """
+
+    index: np.ndarray  # (m_o,) panel ids
+    visible: np.ndarray  # (n, m_o) obstacle panels in each field
+    inverse: np.ndarray  # (m_o, m_o) inverse of the obstacle block
+    special: np.ndarray  # (n,) position in ``special_inverse``, -1 for the shared inverse
+    special_inverse: np.ndarray  # (s, m_o, m_o)
+    rows: np.ndarray  # (p + 1, m_o) J entries of each panel's control point on obstacle panels
+    cols: np.ndarray  # (p + 1, m_o) J entries of obstacle control points on each panel
+    reduced: np.ndarray  # (p + 1, m_o) rows @ inverse
+    body_cols: np.ndarray  # (B, w, m_o) J of obstacle control points on each body's own panels
+    # (the four tables in single precision)
+
+    @property
+    def count(self) -> int:
+        """Number of obstacle panels m_o."""
+        return len(self.index)
+
+    def reduced_rows(self, robots: np.ndarray, index: np.ndarray) -> np.ndarray:
+        """(c, W, m_o) ``J_{group, obstacles} · O_k⁻¹`` for fields ``robots``, panels ``index``."""
+        out = self.reduced[index]
+        special = self.special[robots]
+        which = np.flatnonzero(special >= 0)
+        if len(which):
+            inverse = self.special_inverse[special[which]].astype(np.float32)
+            out[which] = self.rows[index[which]] @ inverse
+        return out
+
+    def solve(self, rhs: np.ndarray) -> np.ndarray:
+        """``O_k⁻¹ rhs_k`` for (n, m_o, c) right-hand sides."""
+        out = self.inverse @ rhs
+        which = np.flatnonzero(self.special >= 0)
+        if len(which):
+            out[which] = self.special_inverse[self.special[which]] @ rhs[which]
+        return np.where(self.visible[..., None], out, 0.0)
+
+
+def _obstacles(
+    table: _PanelTable, shapes: _Shapes, plain: tuple[np.ndarray, int], exact: np.ndarray
+) -> _Obstacles:
+    """The obstacle block, its inverse and its couplings to every panel and to every body's
+    own panels (``plain``: :func:`_plain_bodies`)."""
+    n = len(exact)
+    index = table.obstacle
+    m_o = len(index)
+    visible = np.ones((n, m_o), dtype=bool)
+    piece = table.piece[index]
+    for j in np.flatnonzero(table.cover_offset[piece + 1] > table.cover_offset[piece]):
+        coverers = table.cover_robot[
+            table.cover_offset[piece[j]] : table.cover_offset[piece[j] + 1]
+        ]
+        visible[:, j] = ~np.isin(exact, coverers).any(axis=1)
+    p = len(table.lengths)
+    n_bodies, width = shapes.shape.shape[0], shapes.mask.shape[1]
+    if m_o == 0:
+        empty = np.zeros((p + 1, 0))
+        return _Obstacles(
+            index,
+            visible,
+            np.zeros((0, 0)),
+            np.full(n, -1),
+            np.zeros((0, 0, 0)),
+            empty,
+            empty,
+            empty,
+            np.zeros((n_bodies, width, 0)),
+        )
+    matrix = influence_matrices(table.starts[index][None], table.ends[index][None])[0]
+    inverse = np.linalg.inv(matrix)
+    special_rows = np.flatnonzero(~visible.all(axis=1))
+    special = np.full(n, -1)
+    special[special_rows] = np.arange(len(special_rows))
+    keep = visible[special_rows]
+    pair = keep[:, :, None] & keep[:, None, :]
+    eye = np.eye(m_o, dtype=bool)[None]
+    masked = np.where(pair, matrix[None], np.where(eye, 1.0, 0.0))
+    special_inverse = np.where(pair, np.linalg.inv(masked), 0.0)
+    o_mids, o_normals = table.mids[index][None], table.normals[index][None]
+    o_starts, o_ends = table.starts[index][None], table.ends[index][None]
+    rows = np.zeros((p + 1, m_o))
+    rows[:p] = _cross_influence(table.mids, table.normals, o_starts[0], o_ends[0], True)
+    cols = np.zeros((p + 1, m_o))
+    cols[:p] = _cross_influence(o_mids[0], o_normals[0], table.starts, table.ends, False).T
+    # Each body's own (polygon) panels: the union panels already computed for plain bodies.
+    is_plain, plain_width = plain
+    body_cols = np.zeros((n_bodies, width, m_o))
+    if plain_width and plain_width <= width:
+        slots = table.slots[is_plain, :plain_width]
+        body_cols[is_plain, :plain_width] = cols[slots]
+    others = np.flatnonzero(~is_plain | (plain_width > width) | (plain_width == 0))
+    if len(others):
+        starts, ends, mask = shapes.panels(others)
+        ends = np.where(mask[..., None], ends, starts + np.array([1.0, 0.0]))
+        flat = _cross_influence(
+            o_mids[0], o_normals[0], starts.reshape(-1, 2), ends.reshape(-1, 2), False
+        )
+        body_cols[others] = np.where(mask[..., None], flat.T.reshape(len(others), width, m_o), 0)
+    f32 = np.float32
+    return _Obstacles(
+        index,
+        visible,
+        inverse,
+        special,
+        special_inverse,
+        rows.astype(f32),
+        cols.astype(f32),
+        (rows @ inverse).astype(f32),
+        body_cols.astype(f32),
+    )
+
+
+def _plain_bodies(problem: FieldProblem, table: _PanelTable) -> tuple[np.ndarray, int]:
+    """``(plain (B,), width)``: robot bodies whose panels are exactly their ``width`` edge
+    panels (the most common count), none covered by another body, so that their panel
+    blocks are the same in every field."""
+    robot = problem.body_robot >= 0
+    valid = table.slots >= 0
+    counts = valid.sum(axis=1)
+    if not robot.any():
+        return np.zeros(len(counts), dtype=bool), 0
+    width = int(np.bincount(counts[robot]).argmax())
+    safe = np.maximum(table.slots, 0)
+    piece = table.piece[safe]
+    covered = table.cover_offset[piece + 1] > table.cover_offset[piece]
+    bad = (valid & (table.hidden[safe] | covered)).any(axis=1)
+    return robot & (counts == width) & ~bad, width
+
+
+def _pair_matrices(table: _PanelTable, bodies: np.ndarray, width: int) -> np.ndarray:
+    """(c, k w, k w) panel matrices of the plain bodies ``bodies`` (c, k), assembled from the
+    blocks of each distinct ordered body pair (computed once, shared by all fields)."""
+    count, k = bodies.shape
+    n_bodies = len(table.slots)
+    keys = (bodies[:, :, None] * n_bodies + bodies[:, None, :]).ravel()
+    order = np.argsort(keys)
+    ordered = keys[order]
+    first = np.ones(len(keys), dtype=bool)
+    first[1:] = ordered[1:] != ordered[:-1]
+    inverse = np.empty(len(keys), dtype=int)
+    inverse[order] = np.cumsum(first) - 1
+    unique = ordered[first]
+    row_body, col_body = unique // n_bodies, unique % n_bodies
+    target, source = _body_components(table, bodies, width)
+    blocks = _block_influence(np.take(target, row_body, axis=2), np.take(source, col_body, axis=2))
+    diagonal = np.arange(width)
+    same = np.flatnonzero(row_body == col_body)
+    blocks[diagonal[:, None], diagonal[:, None], same[None, :]] = np.float32(0.5)
+    blocks = np.ascontiguousarray(blocks.transpose(2, 0, 1))  # (U, w, w)
+    matrix = blocks[inverse].reshape(count, k, k, width, width).transpose(0, 1, 3, 2, 4)
+    return matrix.reshape(count, k * width, k * width)
+
+
+def _direct_matrices(table: _PanelTable, index: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """(c, W, W) panel matrices of padded panel tables; identity on the padding."""
+    starts = table.starts[index]
+    ends = np.where(mask[..., None], table.ends[index], starts + np.array([1.0, 0.0]))
+    matrix = _normal_influence(0.5 * (starts + ends), table.normals[index], starts, ends, True)
+    pair = mask[:, :, None] & mask[:, None, :]
+    eye = np.eye(index.shape[1], dtype=bool)[None]
+    return np.where(pair, matrix, np.where(eye, np.float32(1.0), np.float32(0.0)))
+
+
+def _solve_near(
+    table: _PanelTable,
+    obstacles: _Obstacles,
+    near: np.ndarray,
+    group: _Group,
+    plain: tuple[np.ndarray, int],
+    rhs: np.ndarray,
+    obstacle_rhs: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Strengths of the near group with the obstacles eliminated (Schur complement).
+
+    Fields whose near bodies are all plain share body-pair blocks; the others get their
+    matrices panel by panel, batched by panel count.
+
+    Args:
+        table: all panels.
+        obstacles: the obstacle block.
+        near: (n, k) near bodies of each field.
+        group: the near group's panels per field (plain fields: the bodies' slots in order).
+        plain: plain bodies and their panel count (:func:`_plain_bodies`).
+        rhs: (n, W, c) right-hand sides on the group's panels.
+        obstacle_rhs: (n, m_o, c) right-hand sides on the obstacle panels.
+
+    Returns:
+        ``(strengths (n, W, c), coupled (n, m_o, c))``: the group's strengths and their
+        normal influence on the obstacle control points, ``J_{obstacles, group} λ``.
+    """
+    is_plain, width = plain
+    shared = np.flatnonzero((near >= 0).all(axis=1) & is_plain[np.maximum(near, 0)].all(axis=1))
+    batches = []
+    if len(shared) and width:
+        size = near.shape[1] * width
+        batches.append((shared, size, _pair_matrices(table, near[shared], width)))
+    rest = np.ones(len(near), dtype=bool)
+    rest[shared] = False
+    counts = np.where(rest, group.mask.sum(axis=1), 0)
+    for robots, size in _buckets(counts):
+        index, mask = group.index[robots, :size], group.mask[robots, :size]
+        batches.append((robots, size, _direct_matrices(table, index, mask)))
+    result = np.zeros(rhs.shape)
+    coupled = np.zeros(obstacle_rhs.shape)
+    dummy = len(table.lengths)
+    for robots, size, matrix in batches:
+        index, mask = group.index[robots, :size], group.mask[robots, :size]
+        right = np.where(mask[..., None], rhs[robots, :size], 0.0)
+        if obstacles.count:
+            padded = np.where(mask, index, dummy)
+            reduced = obstacles.reduced_rows(robots, padded)  # (c, W, m_o), single precision
+            columns = np.ascontiguousarray(obstacles.cols[padded].transpose(0, 2, 1))
+            matrix -= reduced @ columns
+            right -= reduced @ obstacle_rhs[robots].astype(np.float32)
+        solved = np.linalg.solve(matrix.astype(float), right)
+        result[robots, :size] = solved
+        if obstacles.count:
+            coupled[robots] = columns @ solved.astype(np.float32)
+    return result, coupled
+
+
+# ---------------------------------------------------------------------------------------------
+# The far field: isolated multipoles of the far robot bodies, summed over cells
+# ---------------------------------------------------------------------------------------------
 
 
 @dataclass(frozen=True)
@@ -279,97 +783,724 @@ class _FarField:
 
     lkw: np.ndarray  # (n,) Σ_far μ_b·w, m²/s
     lkl: np.ndarray  # (n,) Σ_far κ_b, m
-    w0: np.ndarray  # (n,) complex velocity independent of a at the robot
-    dw0: np.ndarray  # (n,) its derivative d/dz
-    w1: np.ndarray  # (n,) complex velocity per unit a
-    dw1: np.ndarray  # (n,) its derivative
+    w0: np.ndarray  # (n,) complex velocity independent of a at the robot, m/s
+    dw0: np.ndarray  # (n,) its derivative d/dz, 1/s
+    w1: np.ndarray  # (n,) complex velocity per unit a, m
+    dw1: np.ndarray  # (n,) its derivative, dimensionless
 
-    def at(self, offsets: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Real velocity parts ``(u0, u1)`` at robot-relative (n, ..., 2) offsets."""
-        dz = offsets[..., 0] + 1j * offsets[..., 1]
-        shape = (len(self.w0),) + (1,) * (dz.ndim - 1)
-        w0 = self.w0.reshape(shape) + self.dw0.reshape(shape) * dz
-        w1 = self.w1.reshape(shape) + self.dw1.reshape(shape) * dz
-        return (
-            np.stack([w0.real, -w0.imag], axis=-1),
-            np.stack([w1.real, -w1.imag], axis=-1),
+    def plus(self, w0: np.ndarray, dw0: np.ndarray, w1: np.ndarray, dw1: np.ndarray) -> _FarField:
+        """The far field with more terms added to the velocities (budget sums unchanged)."""
+        return _FarField(
+            self.lkw, self.lkl, self.w0 + w0, self.dw0 + dw0, self.w1 + w1, self.dw1 + dw1
         )
 
 
-def _far_field(
-    problem: FieldProblem,
-    alphas: np.ndarray,
-    response: _IsolatedResponse,
-    mask: np.ndarray,
-    uniform: float,
-    strength: float,
-    collective: np.ndarray,
-) -> _FarField:
-    """Far field at each robot from its far bodies (``mask`` (n, F)).
+@dataclass(frozen=True)
+class _Grid:
+    """Square cells over the plane with bodies binned by centre (world frame, metres)."""
 
-    Body b is a source ``Ω_b = μ_b·w - a κ_b`` (complex velocity ``-Ω_b / (2π z)``) plus a
-    dipole ``δ_b = D_b (w + a F_b)`` (complex velocity ``-δ_b / (2π z²)``), with ``z = p - c_b``,
-    ``w`` robot k's free stream at ``c_b`` and ``a F_b`` the outflow of all other bodies there
-    (``collective`` (F, 2)). Pair terms run in single precision.
-    """
-    c64 = np.complex64
-    weight = mask.astype(np.float32)
-    far_lkl = (weight @ response.kappa.astype(np.float32)).astype(float)
-    points = (problem.positions[:, 0] + 1j * problem.positions[:, 1]).astype(c64)
-    centres = (response.centres[:, 0] + 1j * response.centres[:, 1]).astype(c64)
-    inv = np.zeros(mask.shape, dtype=c64)
-    np.divide(1.0, points[:, None] - centres[None, :], out=inv, where=mask)
-    inv2 = inv * inv
-    inv3 = inv2 * inv
-    two_pi = np.float32(TWO_PI)
-    # Dipole tensors as complex pairs: D v = A v + B conj(v).
-    d = response.dipole_w
-    dip_a = (0.5 * ((d[:, 0, 0] + d[:, 1, 1]) + 1j * (d[:, 1, 0] - d[:, 0, 1]))).astype(c64)
-    dip_b = (0.5 * ((d[:, 0, 0] - d[:, 1, 1]) + 1j * (d[:, 1, 0] + d[:, 0, 1]))).astype(c64)
-    # Per unit a: sources -a κ and the collective dipoles a D F_b.
-    kappa = response.kappa.astype(c64)
-    f_c = (collective[:, 0] + 1j * collective[:, 1]).astype(c64)
-    delta_c = dip_a * f_c + dip_b * np.conj(f_c)
-    w1 = -(inv @ kappa) / two_pi + (inv2 @ delta_c) / two_pi
-    dw1 = (inv2 @ kappa) / two_pi - 2 * (inv3 @ delta_c) / two_pi
-    # Independent of a: dipoles of the free stream (uniform part and sink part).
-    stream_u = (uniform * np.exp(1j * alphas)).astype(c64)  # (n,) as complex vectors
-    w0 = -(stream_u * (inv2 @ dip_a) + np.conj(stream_u) * (inv2 @ dip_b)) / two_pi
-    dw0 = 2 * (stream_u * (inv3 @ dip_a) + np.conj(stream_u) * (inv3 @ dip_b)) / two_pi
-    goals = (problem.goals[:, 0] + 1j * problem.goals[:, 1]).astype(c64)
-    # Sink velocity at c_b as a complex vector: -(g/2π) r/|r|² = -(g/2π) / conj(r).
-    sink = np.float32(-strength / TWO_PI) / np.conj(centres[None, :] - goals[:, None])
-    sink_delta = dip_a[None, :] * sink + dip_b[None, :] * np.conj(sink)
-    w0 -= np.einsum("kf,kf->k", sink_delta, inv2) / two_pi
-    dw0 += 2 * np.einsum("kf,kf->k", sink_delta, inv3) / two_pi
-    far_lkw = np.zeros(len(points))
-    if np.any(np.abs(response.mu) > 1e-12):
-        mu = (response.mu[:, 0] + 1j * response.mu[:, 1]).astype(c64)
-        stream = stream_u[:, None] + sink  # complex vectors (n, F)
-        omega_w = (stream * np.conj(mu)[None, :]).real * weight  # μ·w
-        far_lkw = omega_w.sum(axis=1).astype(float)
-        w0 -= np.einsum("kf,kf->k", omega_w, inv) / two_pi
-        dw0 += np.einsum("kf,kf->k", omega_w, inv2) / two_pi
-    if np.any(np.abs(response.dipole_l) > 1e-12):
-        delta_l = (response.dipole_l[:, 0] + 1j * response.dipole_l[:, 1]).astype(c64)
-        w1 -= (inv2 @ delta_l) / two_pi
-        dw1 += 2 * (inv3 @ delta_l) / two_pi
-    return _FarField(
-        far_lkw,
-        far_lkl,
-        w0.astype(complex),
-        dw0.astype(complex),
-        w1.astype(complex),
-        dw1.astype(complex),
+    origin: complex  # lower-left corner
+    size: float  # cell side
+    nx: int
+    ny: int
+    body_cell: np.ndarray  # (F,) flat cell of each body
+    order: np.ndarray  # (F,) bodies sorted by cell
+    start: np.ndarray  # (nx*ny + 1,) offsets of each cell's bodies in ``order``
+    active: np.ndarray  # (N_a,) cells holding a body
+    active_of: np.ndarray  # (nx*ny,) position of each cell in ``active``, -1 if empty
+    centres: np.ndarray  # (N_a,) complex centres of the active cells
+
+    def cell(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Integer cell coordinates ``(ix, iy)`` of complex points, clipped to the grid."""
+        rel = (points - self.origin) / self.size
+        ix = np.clip(np.floor(rel.real).astype(int), 0, self.nx - 1)
+        iy = np.clip(np.floor(rel.imag).astype(int), 0, self.ny - 1)
+        return ix, iy
+
+    def block(self, points: np.ndarray) -> np.ndarray:
+        """(T, 9) flat cells of the 3 × 3 block round each point's cell, -1 off the grid."""
+        ix, iy = self.cell(points)
+        step = np.array([-1, 0, 1])
+        cx = (ix[:, None] + step[None, :])[:, None, :]
+        cy = (iy[:, None] + step[None, :])[:, :, None]
+        inside = (cx >= 0) & (cx < self.nx) & (cy >= 0) & (cy < self.ny)
+        return np.where(inside, cy * self.nx + cx, -1).reshape(len(points), 9)
+
+
+def _grid(centres: np.ndarray, points: np.ndarray) -> _Grid:
+    """Cells of about :data:`BODIES_PER_CELL` bodies covering the bodies and the points."""
+    both = np.concatenate([centres, points])
+    lo = complex(both.real.min(), both.imag.min())
+    span_x = float(both.real.max() - lo.real)
+    span_y = float(both.imag.max() - lo.imag)
+    extent = max(span_x, span_y, 1e-6)
+    area = max(span_x, 1e-3 * extent) * max(span_y, 1e-3 * extent)
+    size = max(math.sqrt(area * BODIES_PER_CELL / max(len(centres), 1)), 1e-6 * extent)
+    nx, ny = int(span_x // size) + 1, int(span_y // size) + 1
+    empty = np.zeros(0, dtype=int)
+    grid = _Grid(lo, size, nx, ny, empty, empty, empty, empty, empty, np.zeros(0, complex))
+    ix, iy = grid.cell(centres)
+    body_cell = iy * nx + ix
+    counts = np.bincount(body_cell, minlength=nx * ny)
+    active = np.flatnonzero(counts)
+    active_of = np.full(nx * ny, -1)
+    active_of[active] = np.arange(len(active))
+    cell_centres = lo + size * ((active % nx + 0.5) + 1j * (active // nx + 0.5))
+    return _Grid(
+        lo,
+        size,
+        nx,
+        ny,
+        body_cell,
+        np.argsort(body_cell, kind="stable"),
+        np.concatenate([[0], np.cumsum(counts)]),
+        active,
+        active_of,
+        cell_centres,
     )
 
 
-def _collective_stream(response: _IsolatedResponse) -> np.ndarray:
-    """(B, 2) outflow velocity per unit a at each body centre from every other body's source
-    ``-a κ``: ``Σ κ_b' r / (2π |r|²)`` (single precision)."""
-    centres = (response.centres[:, 0] + 1j * response.centres[:, 1]).astype(np.complex64)
-    rel = centres[:, None] - centres[None, :]
-    np.fill_diagonal(rel, np.inf)
-    # r / |r|² as a complex vector is 1 / conj(r).
-    total = (1.0 / np.conj(rel)) @ response.kappa.astype(np.complex64) / np.float32(TWO_PI)
-    return np.stack([total.real, total.imag], axis=1).astype(float)
+def _zone_bodies(grid: _Grid, cells: np.ndarray) -> np.ndarray:
+    """(T, M) bodies in the cells ``cells`` (T, Z) of each target, -1 padded."""
+    safe = np.maximum(cells, 0)
+    count = np.where(cells >= 0, grid.start[safe + 1] - grid.start[safe], 0)
+    per_row = count.sum(axis=1)
+    width = max(int(per_row.max()) if len(per_row) else 0, 1)
+    flat = count.ravel()
+    total = int(flat.sum())
+    segment = np.repeat(np.arange(flat.size), flat)
+    rank = np.arange(total) - np.repeat(np.cumsum(flat) - flat, flat)
+    bodies = grid.order[grid.start[safe.ravel()[segment]] + rank]
+    column = np.arange(total) - np.repeat(np.cumsum(per_row) - per_row, per_row)
+    table = np.full((len(cells), width), -1)
+    table[segment // cells.shape[1], column] = bodies
+    return table
+
+
+def _moments(grid: _Grid, centres: np.ndarray, q: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """(p, N_a, S) multipole coefficients of the active cells: ``Σ_b q_b/(z - c_b) +
+    d_b/(z - c_b)² = Σ_j M_j/(z - c_C)^j`` (j = 1..p) for each column of ``q``, ``d`` (F, S)."""
+    p = MULTIPOLE_ORDER
+    delta = centres - grid.centres[grid.active_of[grid.body_cell]]
+    powers = delta[None, :] ** np.arange(p)[:, None]  # (p, F): δ^0 .. δ^(p-1)
+    terms = q[None, :, :] * powers[:, :, None]
+    terms[1:] += np.arange(1, p)[:, None, None] * d[None, :, :] * powers[:-1, :, None]
+    moments = np.zeros((p, len(grid.active), q.shape[1]), dtype=complex)
+    cell = grid.active_of[grid.body_cell]
+    for j in range(p):
+        for s in range(q.shape[1]):
+            moments[j, :, s] = np.bincount(
+                cell, weights=terms[j, :, s].real, minlength=len(grid.active)
+            ) + 1j * np.bincount(cell, weights=terms[j, :, s].imag, minlength=len(grid.active))
+    return moments
+
+
+def _reciprocal(x: np.ndarray, y: np.ndarray, dtype: type = np.complex128) -> np.ndarray:
+    """``1 / (x + i y)`` from real parts, by real arithmetic, as ``dtype``."""
+    real = np.float32 if dtype == np.complex64 else np.float64
+    x = np.asarray(x, dtype=real)
+    y = np.asarray(y, dtype=real)
+    scale = x * x
+    scale += y * y
+    out = np.empty(x.shape, dtype=dtype)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        np.divide(x, scale, out=out.real)
+        np.divide(y, scale, out=out.imag)
+    np.negative(out.imag, out=out.imag)
+    return out
+
+
+def _cell_inverse(grid: _Grid, targets: np.ndarray, skip: np.ndarray) -> np.ndarray:
+    """(T, N_a) single-precision ``1 / (z - c_C)`` from each target to each active cell centre,
+    zero for the cells flagged in ``skip`` (T, N_a)."""
+    f32 = np.float32
+    dx = targets.real.astype(f32)[:, None] - grid.centres.real.astype(f32)[None, :]
+    dy = targets.imag.astype(f32)[:, None] - grid.centres.imag.astype(f32)[None, :]
+    inverse = _reciprocal(dx, dy, np.complex64)
+    inverse[skip] = 0.0
+    return inverse
+
+
+def _cell_table(grid: _Grid, cells: np.ndarray) -> np.ndarray:
+    """(T, N_a) flags of the active cells listed in ``cells`` (T, Z) (-1 entries ignored)."""
+    table = np.zeros((len(cells), len(grid.active)), dtype=bool)
+    active = grid.active_of[np.maximum(cells, 0)]
+    rows = np.broadcast_to(np.arange(len(cells))[:, None], cells.shape)
+    used = (cells >= 0) & (active >= 0)
+    table[rows[used], active[used]] = True
+    return table
+
+
+def _local_expansions(
+    grid: _Grid, moments: np.ndarray, points: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Sums of the cell multipoles ``moments`` (p, N_a, S) over the cells outside the 3 × 3
+    block round each point's cell, at complex ``points`` (T,): ``(value, d/dz)`` (T, S).
+
+    The sums are taken at the centre of each point's cell with their first two derivatives
+    and carried to the point by a second-order Taylor step (exact up to ``(|ζ|/2h)³`` with
+    ``ζ`` the offset from the cell centre and ``h`` the cell size).
+    """
+    p, _, columns = moments.shape
+    ix, iy = grid.cell(points)
+    cells, which = np.unique(iy * grid.nx + ix, return_inverse=True)
+    centres = grid.origin + grid.size * ((cells % grid.nx + 0.5) + 1j * (cells // grid.nx + 0.5))
+    skip = _cell_table(grid, grid.block(centres))
+    inverse = _cell_inverse(grid, centres, skip)
+    powers = np.empty((len(cells), p + 2, len(grid.active)), dtype=np.complex64)
+    powers[:, 0] = inverse
+    for j in range(1, p + 2):
+        np.multiply(powers[:, j - 1], inverse, out=powers[:, j])
+    order = np.arange(1, p + 1)[:, None, None]
+    weights = np.zeros((p + 2, len(grid.active), 3 * columns), dtype=np.complex64)
+    weights[:p, :, :columns] = moments  # f = Σ M_j T^j
+    weights[1 : p + 1, :, columns : 2 * columns] = -order * moments  # f'
+    weights[2:, :, 2 * columns :] = order * (order + 1) * moments  # f''
+    sums = (powers.reshape(len(cells), -1) @ weights.reshape(-1, 3 * columns)).astype(complex)
+    value, first, second = (sums[:, i * columns : (i + 1) * columns][which] for i in range(3))
+    offset = (points - centres[which])[:, None]
+    return value + offset * (first + 0.5 * offset * second), first + offset * second
+
+
+@dataclass(frozen=True)
+class _FarBodies:
+    """Isolated far-field response of each robot body, as complex numbers ``x + i y``."""
+
+    centres: np.ndarray  # (F,) metres
+    kappa: np.ndarray  # (F,) Lᵀ K L, metres
+    mu: np.ndarray  # (F,) Lᵀ K N as a complex vector, metres
+    dip_a: np.ndarray  # (F,) dipole per unit stream w: δ = A w + B conj(w), m²
+    dip_b: np.ndarray  # (F,)
+    dip_push: np.ndarray  # (F,) dipole per unit a: A f + B conj(f) - first moment of K L, m³
+
+    @property
+    def has_mu(self) -> bool:
+        """Whether any body's total strength responds to a uniform stream (it does not for
+        centrally symmetric bodies such as rectangles)."""
+        scale = max(float(np.max(np.abs(self.kappa))), 1e-300)
+        return bool(np.any(np.abs(self.mu) > 1e-12 * scale))
+
+
+def _far_bodies(problem: FieldProblem, response: _IsolatedResponse) -> _FarBodies:
+    """Complex far-field coefficients of the robot bodies, with the collective push stream
+    ``f`` at each: the outflow per unit a of every other body's source ``-a κ``."""
+    robot = problem.body_robot >= 0
+    centres = response.centres[:, 0] + 1j * response.centres[:, 1]
+    d = response.dipole_w
+    dip_a = 0.5 * ((d[:, 0, 0] + d[:, 1, 1]) + 1j * (d[:, 1, 0] - d[:, 0, 1]))
+    dip_b = 0.5 * ((d[:, 0, 0] - d[:, 1, 1]) + 1j * (d[:, 1, 0] + d[:, 0, 1]))
+    kappa = response.kappa
+    far = centres[robot]
+    grid = _grid(far, far[:0])
+    moments = _moments(grid, far, kappa[robot][:, None] + 0j, np.zeros((len(far), 1)))
+    conj_f = _local_expansions(grid, moments, far)[0][:, 0]
+    near = _zone_bodies(grid, grid.block(far))
+    valid = (near >= 0) & (near != np.arange(len(far))[:, None])
+    safe = np.maximum(near, 0)
+    offset = np.where(valid, far[:, None] - far[safe], 1.0)
+    inverse = _reciprocal(offset.real, offset.imag)
+    conj_f += np.einsum("km,km->k", np.where(valid, kappa[robot][safe], 0.0), inverse)
+    if not robot.all():
+        offset = far[:, None] - centres[~robot][None, :]
+        conj_f += _reciprocal(offset.real, offset.imag) @ kappa[~robot]
+    f = np.conj(conj_f) / TWO_PI  # Σ κ r / (2π |r|²) as a complex vector
+    first_moment = response.dipole_l[robot, 0] + 1j * response.dipole_l[robot, 1]
+    push = dip_a[robot] * f + dip_b[robot] * np.conj(f) - first_moment
+    mu = response.mu[robot, 0] + 1j * response.mu[robot, 1]
+    return _FarBodies(far, kappa[robot], mu, dip_a[robot], dip_b[robot], push)
+
+
+def _row_chunks(rows: int, per_row: int) -> list[slice]:
+    """Slices of about :data:`KERNEL_CHUNK` elements over ``rows`` rows of ``per_row``."""
+    step = max(1, KERNEL_CHUNK // max(per_row, 1))
+    return [slice(lo, lo + step) for lo in range(0, max(rows, 1), step)]
+
+
+@dataclass(frozen=True)
+class _Targets:
+    """The robots at which far fields are summed: complex positions, goals, uniform streams."""
+
+    points: np.ndarray  # (T,) metres
+    goals: np.ndarray  # (T,) metres
+    stream: np.ndarray  # (T,) U e^{iα}, m/s
+    sink_scale: float  # -g / 2π, m²/s
+
+    def rows(self, k: slice) -> _Targets:
+        """The targets of rows ``k``."""
+        return _Targets(self.points[k], self.goals[k], self.stream[k], self.sink_scale)
+
+
+def _pair_sums(
+    bodies: _FarBodies,
+    index: np.ndarray,
+    fixed: np.ndarray | None,
+    sink: np.ndarray,
+    targets: _Targets,
+) -> tuple[np.ndarray, ...]:
+    """Far-field terms of bodies ``index`` (T, M) summed pair by pair at the targets, with
+    weights ``fixed`` (T, M) on the parts that do not depend on the goal (uniform stream and
+    push; None: leave them out) and ``sink`` (T, M) on the goal sink's part: complex ``(w0,
+    dw0, w1, dw1)`` and the real sink part of ``Σ μ·w``. Single precision, in row chunks."""
+    parts = [
+        _pair_sums_rows(
+            bodies, index[k], None if fixed is None else fixed[k], sink[k], targets.rows(k)
+        )
+        for k in _row_chunks(len(index), index.shape[1])
+    ]
+    return tuple(np.concatenate(x) for x in zip(*parts, strict=True))
+
+
+def _pair_sums_rows(
+    bodies: _FarBodies,
+    index: np.ndarray,
+    fixed: np.ndarray | None,
+    sink_weight: np.ndarray,
+    targets: _Targets,
+) -> tuple[np.ndarray, ...]:
+    """:func:`_pair_sums` on one chunk of rows."""
+    f32, c64 = np.float32, np.complex64
+    used = sink_weight != 0 if fixed is None else (fixed != 0) | (sink_weight != 0)
+    dx = (targets.points.real[:, None] - bodies.centres.real[index]).astype(f32)
+    dy = (targets.points.imag[:, None] - bodies.centres.imag[index]).astype(f32)
+    dx[~used] = 1.0  # unused pairs: a safe dummy
+    t = _reciprocal(dx, dy, c64)
+    t2 = t * t
+    gx = (bodies.centres.real[index] - targets.goals.real[:, None]).astype(f32)
+    gy = (bodies.centres.imag[index] - targets.goals.imag[:, None]).astype(f32)
+    at_goal = gx * gx + gy * gy < f32(1e-18)  # a body centred on the goal: no sink stream
+    gx[at_goal] = 1.0
+    sink = np.conj(_reciprocal(gx, gy, c64))
+    sink *= (f32(targets.sink_scale) * sink_weight * ~at_goal).astype(f32)
+    w = sink
+    if fixed is not None:
+        w = w + (targets.stream[:, None] * fixed).astype(c64)
+    dipole = bodies.dip_a[index].astype(c64) * w
+    dipole += bodies.dip_b[index].astype(c64) * np.conj(w)
+    dipole *= t2
+    columns = [-dipole.sum(axis=1) / TWO_PI, 2.0 * np.einsum("km,km->k", dipole, t) / TWO_PI]
+    if fixed is not None:
+        kappa = (bodies.kappa[index] * fixed).astype(f32)
+        push = (bodies.dip_push[index] * fixed).astype(c64) * t
+        source = push - kappa
+        columns.append(np.einsum("km,km->k", source, t) / TWO_PI)
+        columns.append(np.einsum("km,km->k", kappa - 2.0 * push, t2) / TWO_PI)
+    else:
+        zero = np.zeros(len(index), dtype=c64)
+        columns += [zero, zero]
+    w0, dw0, w1, dw1 = (x.astype(complex) for x in columns)
+    mu_sink = np.zeros(len(index))
+    if bodies.has_mu:
+        mu = bodies.mu[index].astype(c64)
+        mu_w = (np.conj(mu) * w).real
+        w0 = w0 - np.einsum("km,km->k", mu_w, t) / TWO_PI
+        dw0 = dw0 + np.einsum("km,km->k", mu_w, t2) / TWO_PI
+        mu_sink = (np.conj(mu) * sink).real.sum(axis=1).astype(float)
+    return w0, dw0, w1, dw1, mu_sink
+
+
+def _sink_cells(
+    grid: _Grid, moments: np.ndarray, targets: _Targets, skip: np.ndarray, has_mu: bool
+) -> tuple[np.ndarray, np.ndarray]:
+    """The goal sink's part of the far field from the cells not flagged in ``skip`` (T, N_a):
+    each cell's dipoles respond to the sink's stream at the cell centre, ``s = scale /
+    conj(c_C - G)``, as ``A_C s + B_C conj(s)`` (with the cell's source and dipole moments
+    ``moments`` (p, N_a, 3); with ``has_mu`` also their sources ``μ·s``). Returns the complex
+    velocity ``w0`` and the real ``Σ μ·s`` (T,); its gradient at the robot is left out (a far,
+    slowly varying part)."""
+    f32 = np.float32
+    t = _cell_inverse(grid, targets.points, skip)
+    ux = grid.centres.real.astype(f32)[None, :] - targets.goals.real.astype(f32)[:, None]
+    uy = grid.centres.imag.astype(f32)[None, :] - targets.goals.imag.astype(f32)[:, None]
+    scale = ux * ux
+    scale += uy * uy
+    with np.errstate(divide="ignore"):
+        np.divide(f32(targets.sink_scale), scale, out=scale)
+    scale[skip] = 0.0  # the goal's own cell is in the zone: no infinity leaks from there
+    # A s + B conj(s) with s = σ (u_x + i u_y): σ (u_x (A + B) + u_y i (A - B)).
+    a_c, b_c = moments[1, :, 0], moments[1, :, 1]
+    second = ux * (a_c + b_c).astype(np.complex64)
+    second += uy * (1j * (a_c - b_c)).astype(np.complex64)
+    second *= scale
+    second *= t
+    w0 = -np.einsum("kc,kc->k", second, t).astype(complex) / TWO_PI
+    lkw_sink = np.zeros(len(t))
+    if has_mu:
+        sink = (ux + 1j * uy) * scale
+        first = sink * moments[0, :, 0] + np.conj(sink) * moments[0, :, 1]
+        w0 = w0 - np.einsum("kc,kc->k", first, t) / TWO_PI
+        mu_cells = 2.0 * moments[0, :, 1]  # Σ μ per cell
+        lkw_sink = np.where(skip, 0.0, (np.conj(mu_cells)[None, :] * sink).real).sum(axis=1)
+    return w0, lkw_sink
+
+
+def _row_sums(rows: np.ndarray, values: np.ndarray, count: int) -> np.ndarray:
+    """(count,) sums of ``values`` by row (real or complex)."""
+    if np.iscomplexobj(values):
+        real = np.bincount(rows, weights=values.real, minlength=count)
+        return real + 1j * np.bincount(rows, weights=values.imag, minlength=count)
+    return np.bincount(rows, weights=values, minlength=count)
+
+
+def _counted_terms(
+    grid: _Grid,
+    bodies: _FarBodies,
+    index: np.ndarray,
+    fixed: np.ndarray,
+    sink: np.ndarray,
+    targets: _Targets,
+) -> tuple[np.ndarray, ...]:
+    """What the cell sums of :func:`_far_field` counted for bodies ``index`` (T, e): the goal-
+    free parts where ``fixed`` (T, e) (:func:`_local_expansions`) and the sink part where
+    ``sink`` (:func:`_sink_cells`), each body as the cells see it (its moments about its cell
+    centre, the sink's stream at the cell centre). Returns ``(w0, dw0, w1, dw1, lkw_sink)``
+    (T,), so that subtracting them removes the bodies exactly."""
+    p = MULTIPOLE_ORDER
+    centre = grid.centres[grid.active_of[grid.body_cell[index]]]  # (T, e) cell centres
+    delta = bodies.centres[index] - centre
+    charges = [
+        (0.5 * np.conj(bodies.mu[index]), bodies.dip_a[index]),
+        (0.5 * bodies.mu[index], bodies.dip_b[index]),
+        (-bodies.kappa[index] + 0j, bodies.dip_push[index]),
+    ]
+
+    def moment(j: int, column: int) -> np.ndarray:
+        """M_j (j = 1..p) of each body about its cell centre."""
+        q, d = charges[column]
+        if j == 1:
+            return q
+        return q * delta ** (j - 1) + (j - 1) * d * delta ** (j - 2)
+
+    # Goal-free parts: local expansion at the robot's cell centre, Taylor step to the robot.
+    ix, iy = grid.cell(targets.points)
+    own = grid.origin + grid.size * ((ix + 0.5) + 1j * (iy + 0.5))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inverse = np.where(fixed, 1.0 / (own[:, None] - centre), 0.0)
+    zeta = (targets.points - own)[:, None]
+    value = np.zeros((len(index), 3), dtype=complex)
+    slope = np.zeros((len(index), 3), dtype=complex)
+    for j in range(1, p + 1):
+        tj = inverse**j
+        f0 = tj  # T^j, and its first two derivatives -j T^(j+1), j (j+1) T^(j+2)
+        f1 = -j * tj * inverse
+        f2 = j * (j + 1) * tj * inverse * inverse
+        at_point = f0 + zeta * (f1 + 0.5 * zeta * f2)
+        slope_at = f1 + zeta * f2
+        for column in range(3):
+            m = moment(j, column)
+            value[:, column] += np.einsum("ke,ke->k", m, at_point)
+            slope[:, column] += np.einsum("ke,ke->k", m, slope_at)
+    stream = targets.stream
+    w0 = -(stream * value[:, 0] + np.conj(stream) * value[:, 1]) / TWO_PI
+    dw0 = -(stream * slope[:, 0] + np.conj(stream) * slope[:, 1]) / TWO_PI
+    w1, dw1 = value[:, 2] / TWO_PI, slope[:, 2] / TWO_PI
+    # Sink part: the cell's source and dipole moments in the sink's stream at the cell centre.
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.where(sink, 1.0 / (targets.points[:, None] - centre), 0.0)
+        stream_at = np.where(
+            sink, targets.sink_scale / np.conj(centre - targets.goals[:, None]), 0.0
+        )
+    dipole = stream_at * moment(2, 0) + np.conj(stream_at) * moment(2, 1)
+    source = stream_at * moment(1, 0) + np.conj(stream_at) * moment(1, 1)
+    w0 = w0 - ((dipole * t + source) * t).sum(axis=1) / TWO_PI
+    lkw_sink = (np.conj(2.0 * moment(1, 1)) * stream_at).real.sum(axis=1)
+    return w0, dw0, w1, dw1, lkw_sink
+
+
+def _far_field(problem: FieldProblem, bodies: _FarBodies, excluded: np.ndarray) -> _FarField:
+    """Far field at every robot from all robot bodies except ``excluded`` (n, e) (indices into
+    the robot bodies, -1 padded), on square cells of about :data:`BODIES_PER_CELL` bodies.
+
+    The parts that do not depend on the goal (uniform-stream dipoles, push sources and
+    dipoles) come from the bodies of the 3 × 3 cells round the robot pair by pair and from
+    every other cell as a multipole of :data:`MULTIPOLE_ORDER` terms (:func:`_local_expansions`).
+    The goal sink's part (each body's dipole in the sink's stream) is summed pair by pair over
+    the 3 × 3 cells round the robot and round its goal, and elsewhere per cell with the sink's
+    stream at the cell centre (:func:`_sink_cells`). Excluded bodies that the cells counted are
+    taken out the way the cells counted them (:func:`_counted_terms`), so excluding every body
+    leaves no far field at all. Budget sums are exact.
+
+    Against the same far-field model summed body by body (300 robots): the push part within
+    1 %, the goal-independent plus sink part within about 5 % (median); the gradients are
+    rougher (they move the directions by hundredths of a degree).
+    """
+    n = problem.n_fields
+    points = problem.positions[:, 0] + 1j * problem.positions[:, 1]
+    goals = problem.goals[:, 0] + 1j * problem.goals[:, 1]
+    stream = problem.uniform_speed * np.exp(1j * problem.alphas)
+    targets = _Targets(points, goals, stream, -problem.goal_strength / TWO_PI)
+    grid = _grid(bodies.centres, np.concatenate([points, goals]))
+    robot_block = grid.block(points)
+    goal_block = grid.block(goals)
+    goal_only = np.where(
+        (goal_block[:, :, None] == robot_block[:, None, :]).any(axis=2), -1, goal_block
+    )
+    zone = np.concatenate([robot_block, goal_only], axis=1)
+    q = np.stack([0.5 * np.conj(bodies.mu), 0.5 * bodies.mu, -bodies.kappa + 0j], axis=1)
+    d = np.stack([bodies.dip_a, bodies.dip_b, bodies.dip_push], axis=1)
+    moments = _moments(grid, bodies.centres, q, d)
+    value, slope = _local_expansions(grid, moments, points)
+    w0 = -(stream * value[:, 0] + np.conj(stream) * value[:, 1]) / TWO_PI
+    dw0 = -(stream * slope[:, 0] + np.conj(stream) * slope[:, 1]) / TWO_PI
+    w1 = value[:, 2] / TWO_PI
+    dw1 = slope[:, 2] / TWO_PI
+    skip = _cell_table(grid, zone)
+    parts = [
+        _sink_cells(grid, moments, targets.rows(k), skip[k], bodies.has_mu)
+        for k in _row_chunks(n, 3 * len(grid.active))
+    ]
+    sink_w0, lkw_sink = (np.concatenate(x) for x in zip(*parts, strict=True))
+    w0 = w0 + sink_w0
+    # Pair by pair: bodies round the robot (all parts) and round the goal (sink part); the
+    # excluded bodies are taken back out of the cells that counted them, as they counted them.
+    member = np.zeros((n, len(bodies.centres)), dtype=bool)
+    rows = np.broadcast_to(np.arange(n)[:, None], excluded.shape)
+    member[rows[excluded >= 0], excluded[excluded >= 0]] = True
+    around = _zone_bodies(grid, robot_block)
+    beyond = _zone_bodies(grid, goal_only)
+    in_robot = _cell_table(grid, robot_block)
+    cell = grid.active_of[grid.body_cell[np.maximum(excluded, 0)]]
+    keep_around = (around >= 0) & ~member[np.arange(n)[:, None], np.maximum(around, 0)]
+    keep_beyond = (beyond >= 0) & ~member[np.arange(n)[:, None], np.maximum(beyond, 0)]
+    near_terms = _pair_sums(
+        bodies, np.maximum(around, 0), keep_around.astype(float), keep_around.astype(float), targets
+    )
+    goal_terms = _pair_sums(bodies, np.maximum(beyond, 0), None, keep_beyond.astype(float), targets)
+    fixed_out = (excluded >= 0) & ~in_robot[rows, cell]
+    sink_out = (excluded >= 0) & ~skip[rows, cell]
+    pair_row, pair_col = np.nonzero(fixed_out | sink_out)
+    flat = _counted_terms(
+        grid,
+        bodies,
+        excluded[pair_row, pair_col][:, None],
+        fixed_out[pair_row, pair_col][:, None],
+        sink_out[pair_row, pair_col][:, None],
+        _Targets(points[pair_row], goals[pair_row], stream[pair_row], targets.sink_scale),
+    )
+    counted = [_row_sums(pair_row, x, n) for x in flat]
+    w0 = w0 + near_terms[0] + goal_terms[0] - counted[0]
+    dw0 = dw0 + near_terms[1] + goal_terms[1] - counted[1]
+    w1 = w1 + near_terms[2] - counted[2]
+    dw1 = dw1 + near_terms[3] - counted[3]
+    lkw_sink = lkw_sink + near_terms[4] + goal_terms[4] - counted[4]
+    # Budget sums over the far bodies, exact.
+    taken = excluded >= 0  # the near and goal sets are disjoint and leave out the own body
+    safe = np.maximum(excluded, 0)
+    far_lkl = bodies.kappa.sum() - np.where(taken, bodies.kappa[safe], 0.0).sum(axis=1)
+    far_mu = bodies.mu.sum() - np.where(taken, bodies.mu[safe], 0.0).sum(axis=1)
+    far_lkw = (np.conj(far_mu) * stream).real + lkw_sink
+    return _FarField(far_lkw, far_lkl, w0, dw0, w1, dw1)
+
+
+# ---------------------------------------------------------------------------------------------
+# The solver
+# ---------------------------------------------------------------------------------------------
+
+
+def solve_fields_local(
+    problem: FieldProblem, neighbours: int = 8, goal_neighbours: int = 4
+) -> FieldBatch:
+    """Approximate fields for very many robots (spec §4: neighbours exactly, far field, ``a``
+    from the global budget).
+
+    What it approximates. Robot k's exact field (:func:`solve_fields_block`) has every other
+    body as panels. Here:
+
+    - the obstacles and the ``neighbours`` robot bodies nearest robot k stay panels, solved
+      together (their union-boundary pieces not covered by another exactly kept body; the
+      obstacle block is eliminated by a Schur complement with one shared inverse);
+    - the ``goal_neighbours`` robot bodies nearest its goal stay panels but are solved each on
+      its own, in the field's stream evaluated at their control points (the sink's strongly
+      varying stream there is what matters); the near group and the obstacles see their field
+      (the near group linearised about the robot), they do not see the near group;
+    - every other robot body is the far field of its isolated solution: a source
+      ``μ_b·w - a κ_b`` and a dipole ``D_b (w + a f_b)``, with ``w`` robot k's free stream at
+      the body and ``f_b`` the outflow of all other bodies there; the sums run over square
+      cells (:func:`_far_field`), and the exact panels see the far field linearised about
+      the robot;
+    - the push comes from the global budget, ``a_max = (g + Lᵀ K W + Σ_far μ_b·w) / (Lᵀ K L'
+      + Σ_far κ_b)``, so ``0 < -Ω < g`` keeps its meaning when ``a_max > 0``.
+
+    With ``neighbours`` at least the number of other robots and ``goal_neighbours = 0`` it is
+    the exact field (to single-precision rounding of the matrices).
+
+    Cost. O(n (k² w² + k³ w³) + n N_c) for n robots, k near bodies of w panels and N_c ≈
+    n / :data:`BODIES_PER_CELL` far-field cells: one batched k w × k w solve per robot, panel
+    blocks computed once per distinct body pair, far cells summed per robot only for the goal
+    sink's part. Measured on the benchmark layouts (``baselines.bench_planner``, one BLAS
+    thread, CPU time, minimum of 12 runs, on a 2-core machine shared with other work): about
+    21 / 42 / 80 ms at 200 / 500 / 1000 robots. At 1000 robots about half is the near group
+    (the batched 32 × 32 solves alone 10-15 ms), a third the far field.
+
+    Measured error against :func:`solve_fields_block` (benchmark layouts, 8 + 4 neighbours,
+    fields the coordinator follows): median direction error 0.84°, p90 2.5°, max 7.8° at 200
+    robots (3 layouts); median 1.2° / max 9.9° at 500 and 0.9° / 5.9° at 1000 robots (one
+    layout each); ``a_max`` within 2 % (median).
+
+    Args:
+        problem: the fields to solve.
+        neighbours: number of robot bodies nearest to the robot kept exactly.
+        goal_neighbours: number of robot bodies nearest to the robot's goal kept as panels.
+
+    Returns:
+        The approximate batch; ``condition`` is NaN (not estimated).
+    """
+    n = problem.n_fields
+    if n == 0:
+        empty = np.zeros(0)
+        return FieldBatch(np.zeros((0, 2)), empty, empty, empty, empty, np.zeros(0, int))
+    if not problem.bodies:
+        batch = _no_panel_batch(problem)
+        return dataclasses.replace(batch, condition=np.full(n, np.nan))
+    table = _panel_table(problem)
+    near, goal = _exact_sets(problem, neighbours, goal_neighbours)
+    exact = np.concatenate([near, goal], axis=1)
+    response, shapes = _isolated_responses(problem.bodies, problem.max_panel_length)
+    far = _far(problem, response, exact)
+    plain = _plain_bodies(problem, table)
+    obstacles = _obstacles(table, shapes, plain, exact)
+    # Bodies near the goal, each on its own; their field joins the far field of the near group.
+    g_starts, g_ends, g_mask, g_lengths, g_solved = _goal_bodies(problem, shapes, goal, far)
+    gw, gdw = _panel_velocity(g_starts, g_ends, g_mask, g_solved, problem.positions)
+    near_far = far.plus(gw[:, 0], gdw[:, 0], gw[:, 1], gdw[:, 1])
+    # Obstacles: free stream, far field and the goal bodies' panels.
+    o_index = obstacles.index
+    o_mids = np.broadcast_to(table.mids[o_index], (n, len(o_index), 2))
+    o_normals = np.broadcast_to(table.normals[o_index], (n, len(o_index), 2))
+    o_lengths = np.where(obstacles.visible, table.lengths[o_index][None, :], 0.0)
+    obstacle_rhs = _stream_rhs(problem, o_mids, o_normals, o_lengths, far)
+    obstacle_rhs = np.where(obstacles.visible[..., None], obstacle_rhs, 0.0)
+    if obstacles.count:
+        g_cols = obstacles.body_cols[np.maximum(goal, 0)].reshape(n, -1, obstacles.count)
+        obstacle_rhs = obstacle_rhs - g_cols.transpose(0, 2, 1) @ g_solved
+    # The near group with the obstacles.
+    group = _group(table, near, exact)
+    n_lengths = np.where(group.mask, table.lengths[group.index], 0.0)
+    near_rhs = _stream_rhs(
+        problem, table.mids[group.index], table.normals[group.index], n_lengths, near_far
+    )
+    n_solved, coupled = _solve_near(table, obstacles, near, group, plain, near_rhs, obstacle_rhs)
+    o_solved = obstacles.solve(obstacle_rhs - coupled)
+    # Budget, total strength and the velocity at the robot.
+    lengths = [n_lengths, g_lengths, o_lengths]
+    solved = [n_solved, g_solved, o_solved]
+    lk = sum(np.einsum("km,kmc->kc", ln, x) for ln, x in zip(lengths, solved, strict=True))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        a_max, a = budget_terms(
+            lk[:, 0] + far.lkw, lk[:, 1] + far.lkl, problem.goal_strength, problem.ratio
+        )
+    has_panels = lk[:, 1] + far.lkl != 0
+    a_max = np.where(has_panels, a_max, np.inf)
+    a = np.where(has_panels, a, 0.0)
+    omega = far.lkw - a * far.lkl + lk[:, 0] - a * lk[:, 1]
+    nw, _ = _panel_velocity(
+        table.starts[group.index],
+        table.ends[group.index],
+        group.mask,
+        n_solved,
+        problem.positions,
+        derivative=False,
+    )
+    ow, _ = _panel_velocity(
+        np.broadcast_to(table.starts[o_index], (n, len(o_index), 2)),
+        np.broadcast_to(table.ends[o_index], (n, len(o_index), 2)),
+        obstacles.visible,
+        o_solved,
+        problem.positions,
+        derivative=False,
+    )
+    w = near_far.w0 + nw[:, 0] + ow[:, 0] - a * (near_far.w1 + nw[:, 1] + ow[:, 1])
+    velocity = _free_velocity_batch(
+        problem.positions,
+        problem.goals,
+        problem.alphas,
+        problem.uniform_speed,
+        problem.goal_strength,
+    )
+    velocity = velocity + np.stack([w.real, -w.imag], axis=1)
+    n_panels = group.mask.sum(axis=1) + g_mask.sum(axis=1) + obstacles.visible.sum(axis=1)
+    return FieldBatch(velocity, a_max, a, omega, np.full(n, np.nan), n_panels)
+
+
+def _goal_bodies(
+    problem: FieldProblem, shapes: _Shapes, goal: np.ndarray, far: _FarField
+) -> tuple[np.ndarray, ...]:
+    """The bodies ``goal`` (n, k) near each goal, each solved on its own (its isolated ``K``)
+    in the field's stream at its control points: free stream plus the far field linearised
+    about the robot.
+
+    Returns:
+        ``(starts, ends, mask, lengths, strengths)``: (n, k w, 2) panels, (n, k w) flags and
+        lengths (metres), and (n, k w, 2) strength columns ``(K W, K L')``.
+    """
+    n = problem.n_fields
+    safe = np.maximum(goal, 0)
+    starts, ends, mask = shapes.panels(safe)
+    mask = mask & (goal >= 0)[..., None]
+    starts, ends, mask = (x.reshape(n, -1, *x.shape[3:]) for x in (starts, ends, mask))
+    delta = ends - starts
+    length = np.hypot(delta[..., 0], delta[..., 1])
+    lengths = np.where(mask, length, 0.0)
+    normals = (
+        np.stack([delta[..., 1], -delta[..., 0]], axis=-1)
+        / np.where(length > 0, length, 1.0)[..., None]
+    )
+    rhs = _stream_rhs(problem, 0.5 * (starts + ends), normals, lengths, far)
+    rhs = np.where(mask[..., None], rhs, 0.0)
+    inverse = shapes.inverse[shapes.shape[safe]]  # (n, k, w, w)
+    width = inverse.shape[-1]
+    strengths = (inverse @ rhs.reshape(n, -1, width, 2)).reshape(n, -1, 2)
+    return starts, ends, mask, lengths, strengths
+
+
+def _stream_rhs(
+    problem: FieldProblem,
+    mids: np.ndarray,
+    normals: np.ndarray,
+    lengths: np.ndarray,
+    field: _FarField,
+) -> np.ndarray:
+    """(n, m, 2) right-hand-side columns on panels of each field: ``n·(u_free + u0)`` and
+    ``L + n·u1``, with the far field ``field`` linearised about the robot.
+
+    Args:
+        problem: the fields.
+        mids: (n, m, 2) control points, metres.
+        normals: (n, m, 2) unit normals.
+        lengths: (n, m) panel lengths (0 on padding), metres.
+        field: the far field of each robot.
+    """
+    px, py = mids[..., 0], mids[..., 1]
+    nx, ny = normals[..., 0], normals[..., 1]
+    column = (slice(None), None)
+    ox = px - problem.positions[:, 0:1]
+    oy = py - problem.positions[:, 1:2]
+    rx = px - problem.goals[:, 0:1]
+    ry = py - problem.goals[:, 1:2]
+    alphas = problem.alphas
+    with np.errstate(divide="ignore", invalid="ignore"):
+        sink = (-problem.goal_strength / TWO_PI) * (nx * rx + ny * ry) / (rx * rx + ry * ry)
+    uniform = problem.uniform_speed * (nx * np.cos(alphas)[column] + ny * np.sin(alphas)[column])
+
+    def normal(w: np.ndarray, dw: np.ndarray) -> np.ndarray:
+        # n·u for the complex velocity u_x - i u_y = w + dw (p - p_k)
+        a, b, c, d = w.real[column], w.imag[column], dw.real[column], dw.imag[column]
+        return nx * (a + c * ox - d * oy) - ny * (b + c * oy + d * ox)
+
+    out = np.empty((*lengths.shape, 2))
+    out[..., 0] = uniform + sink + normal(field.w0, field.dw0)
+    out[..., 1] = lengths + normal(field.w1, field.dw1)
+    return out
+
+
+def _far(problem: FieldProblem, response: _IsolatedResponse, exact: np.ndarray) -> _FarField:
+    """The far field of every robot: all robot bodies but its own and its exact ones."""
+    n = problem.n_fields
+    robot_bodies = np.flatnonzero(problem.body_robot >= 0)
+    if len(robot_bodies) == 0:
+        zero = np.zeros(n, dtype=complex)
+        return _FarField(np.zeros(n), np.zeros(n), zero, zero, zero, zero)
+    robot_index = np.full(len(problem.bodies), -1)
+    robot_index[robot_bodies] = np.arange(len(robot_bodies))
+    excluded = np.concatenate([exact, problem.robot_body[:, None]], axis=1)
+    excluded = np.where(excluded >= 0, robot_index[np.maximum(excluded, 0)], -1)
+    return _far_field(problem, _far_bodies(problem, response), excluded)

@@ -1,0 +1,296 @@
+"""The approximate batched solver for very many robots (spec §4), checked against the exact one."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from panelnav.baselines.bench_planner import random_layout, usable_fields
+from panelnav.envs.snapshot import WorldSnapshot, rectangle_corners
+from panelnav.planners import local_fields
+from panelnav.planners.field_solvers import solve_fields_block
+from panelnav.planners.fields import (
+    FieldBatch,
+    FieldProblem,
+    batch_velocity_direction_error_deg,
+    field_problem,
+)
+from panelnav.planners.local_fields import solve_fields_local
+from panelnav.planners.multi import PanelConfig, PanelMethodPlanner
+
+SIZE = (0.2, 0.15)
+
+
+def box(x0: float, y0: float, x1: float, y1: float) -> np.ndarray:
+    return np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]], dtype=float)
+
+
+def snapshot_of(
+    positions: np.ndarray,
+    goals: np.ndarray,
+    headings: np.ndarray,
+    static: tuple[np.ndarray, ...] = (),
+    moving: tuple[np.ndarray, ...] = (),
+) -> WorldSnapshot:
+    positions = np.asarray(positions, dtype=float).reshape(-1, 2)
+    n = len(positions)
+    sizes = np.tile(SIZE, (n, 1))
+    return WorldSnapshot(
+        time_s=0.0,
+        control_dt_s=0.1,
+        agent_ids=tuple(f"robot_{i}" for i in range(n)),
+        positions=positions,
+        headings=np.asarray(headings, dtype=float),
+        velocities=np.zeros((n, 2)),
+        angular_velocities=np.zeros(n),
+        sizes=sizes,
+        goals=np.asarray(goals, dtype=float).reshape(-1, 2),
+        max_speeds=np.full(n, 0.1),
+        max_turn_rates=np.ones(n),
+        active=np.ones(n, dtype=bool),
+        arrived=np.zeros(n, dtype=bool),
+        robot_polygons=rectangle_corners(positions, np.asarray(headings, float), sizes),
+        static_polygons=tuple(static),
+        moving_polygons=tuple(moving),
+        moving_velocities=np.tile([0.05, 0.0], (len(moving), 1)),
+        wall_polygons=(),
+        arena=(-20.0, -20.0, 20.0, 20.0),
+        walled=False,
+        goal_tolerance_m=0.05,
+    )
+
+
+def problem_of(snapshot: WorldSnapshot, config: PanelConfig | None = None) -> FieldProblem:
+    planner = PanelMethodPlanner(PanelConfig.robust() if config is None else config)
+    return planner.build_problem(snapshot)[0]
+
+
+def assert_same_fields(approx: FieldBatch, exact: FieldBatch, rtol: float = 1e-4) -> None:
+    """Equal up to the single-precision matrices of the approximation."""
+    scale = np.abs(exact.velocity).max()
+    np.testing.assert_allclose(approx.velocity, exact.velocity, rtol=0, atol=rtol * scale)
+    finite = np.isfinite(exact.a_max)
+    np.testing.assert_allclose(approx.a_max[finite], exact.a_max[finite], rtol=rtol)
+    np.testing.assert_allclose(
+        approx.total_source_strength, exact.total_source_strength, rtol=rtol, atol=rtol
+    )
+    np.testing.assert_array_equal(approx.n_panels, exact.n_panels)
+
+
+def everything_exact(problem: FieldProblem) -> FieldBatch:
+    """The approximation with every other robot kept exactly (no far field, no goal bodies)."""
+    return solve_fields_local(problem, neighbours=problem.n_fields + 1, goal_neighbours=0)
+
+
+def crowded(n: int, seed: int, **kwargs: object) -> WorldSnapshot:
+    """Robots close enough that their bodies overlap each other and the boxes."""
+    rng = np.random.default_rng(seed)
+    side = 0.5 * math.sqrt(n) + 1.0
+    static = (box(-0.4, -0.4, 0.0, 0.0), box(0.6, 0.5, 1.0, 0.8))
+    return snapshot_of(
+        rng.uniform(-side, side, (n, 2)),
+        rng.uniform(-side, side, (n, 2)),
+        rng.uniform(-math.pi, math.pi, n),
+        static=static,
+        **kwargs,
+    )
+
+
+# -- agreement with the exact solver ----------------------------------------------------------
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_direction_error_on_benchmark_layouts(seed: int) -> None:
+    problem = problem_of(random_layout(150, np.random.default_rng(seed)))
+    exact = solve_fields_block(problem)
+    approx = solve_fields_local(problem, neighbours=8, goal_neighbours=4)
+    followed = usable_fields(problem, exact.a_max)
+    assert followed.sum() > 60
+    error = batch_velocity_direction_error_deg(exact, approx)[followed]
+    # Measured: median 0.6-0.9°, max 3-8° on these layouts.
+    assert np.median(error) < 1.5
+    assert np.quantile(error, 0.9) < 4.0
+    assert error.max() < 15.0
+    # The budget is global: a_max tracks the exact one (measured: median 2 %, p90 5 %) and
+    # the convergence condition holds for every followed field.
+    relative = np.abs(approx.a_max[followed] / exact.a_max[followed] - 1.0)
+    assert np.median(relative) < 0.04
+    assert np.quantile(relative, 0.9) < 0.1
+    np.testing.assert_allclose(approx.a, problem.ratio * approx.a_max)
+    omega = approx.total_source_strength[followed]
+    assert np.all((-omega > 0) & (-omega < problem.goal_strength))
+
+
+def test_more_neighbours_are_more_accurate() -> None:
+    problem = problem_of(random_layout(120, np.random.default_rng(5)))
+    exact = solve_fields_block(problem)
+    followed = usable_fields(problem, exact.a_max)
+    medians = []
+    for neighbours in (4, 8, 24):
+        approx = solve_fields_local(problem, neighbours=neighbours, goal_neighbours=4)
+        medians.append(np.median(batch_velocity_direction_error_deg(exact, approx)[followed]))
+    assert medians[0] > medians[1] > medians[2]
+
+
+@pytest.mark.parametrize(
+    "config",
+    [PanelConfig.robust(), PanelConfig.paper(), PanelConfig.robust(max_panel_length_m=0.15)],
+    ids=["robust", "paper", "robust-split"],
+)
+def test_exact_when_every_robot_is_a_neighbour(config: PanelConfig) -> None:
+    # Crowded robots overlap each other and the boxes: covered pieces, exposed pieces and
+    # obstacle panels hidden by robot bodies all occur.
+    problem = problem_of(crowded(14, 3), config)
+    if config.union_panels:
+        assert len(problem.pieces.cover_piece) > 0
+    assert_same_fields(everything_exact(problem), solve_fields_block(problem))
+
+
+def test_exact_with_a_moving_obstacle() -> None:
+    rng = np.random.default_rng(4)
+    positions = rng.uniform(-2.0, 2.0, (9, 2))
+    moving = (box(-0.2, -0.1, 0.3, 0.2),)
+    problem = problem_of(snapshot_of(positions, -positions, rng.uniform(-3, 3, 9), moving=moving))
+    assert (problem.body_robot < 0).sum() == 1
+    assert_same_fields(everything_exact(problem), solve_fields_block(problem))
+
+
+def test_exact_without_obstacles() -> None:
+    rng = np.random.default_rng(6)
+    positions = rng.uniform(-2.0, 2.0, (8, 2))
+    problem = problem_of(snapshot_of(positions, positions[::-1] + 0.3, rng.uniform(-3, 3, 8)))
+    assert (problem.body_robot < 0).sum() == 0
+    assert_same_fields(everything_exact(problem), solve_fields_block(problem))
+
+
+def test_far_field_of_one_distant_robot_is_close_to_exact() -> None:
+    # Robot 0's only neighbour is 6 m away: with no neighbours kept it is pure far field.
+    snapshot = snapshot_of(
+        [(0.0, 0.0), (6.0, 0.5)], [(-3.0, 1.0), (9.0, 0.0)], [0.3, -0.7], static=()
+    )
+    problem = problem_of(snapshot)
+    exact = solve_fields_block(problem)
+    approx = solve_fields_local(problem, neighbours=0, goal_neighbours=0)
+    # Source + dipole of the isolated body, 6 m away: measured 5e-4 of |u|.
+    scale = np.abs(exact.velocity).max()
+    np.testing.assert_allclose(approx.velocity, exact.velocity, rtol=0, atol=1e-3 * scale)
+    np.testing.assert_allclose(approx.a_max, exact.a_max, rtol=1e-3)
+
+
+# -- degenerate inputs and invariances --------------------------------------------------------
+
+
+def test_no_robots() -> None:
+    problem = field_problem(
+        [box(0.0, 0.0, 1.0, 1.0)],
+        body_robot=np.array([-1]),
+        robot_body=np.zeros(0, dtype=int),
+        positions=np.zeros((0, 2)),
+        goals=np.zeros((0, 2)),
+    )
+    batch = solve_fields_local(problem)
+    assert batch.velocity.shape == (0, 2)
+    assert batch.a_max.shape == batch.n_panels.shape == (0,)
+
+
+def test_one_robot_among_obstacles_is_exact() -> None:
+    snapshot = snapshot_of(
+        [(0.0, 0.0)], [(4.0, 1.0)], [0.2], static=(box(1.5, -0.3, 2.0, 0.4), box(-1, 1, 0, 2))
+    )
+    problem = problem_of(snapshot)
+    assert_same_fields(solve_fields_local(problem), solve_fields_block(problem))
+
+
+def test_robots_without_bodies_and_without_obstacles() -> None:
+    problem = field_problem(
+        [],
+        body_robot=np.zeros(0, dtype=int),
+        robot_body=np.array([-1, -1]),
+        positions=np.array([[0.0, 0.0], [1.0, 1.0]]),
+        goals=np.array([[3.0, 0.0], [1.0, -2.0]]),
+    )
+    batch = solve_fields_local(problem)
+    exact = solve_fields_block(problem)
+    np.testing.assert_allclose(batch.velocity, exact.velocity)
+    assert np.all(np.isinf(batch.a_max)) and np.all(batch.n_panels == 0)
+
+
+def test_invariant_to_robot_order() -> None:
+    rng = np.random.default_rng(8)
+    snapshot = random_layout(80, rng)
+    order = rng.permutation(80)
+    permuted = snapshot_of(
+        snapshot.positions[order],
+        snapshot.goals[order],
+        snapshot.headings[order],
+        static=snapshot.static_polygons,
+    )
+    base = snapshot_of(
+        snapshot.positions, snapshot.goals, snapshot.headings, static=snapshot.static_polygons
+    )
+    first = solve_fields_local(problem_of(base))
+    second = solve_fields_local(problem_of(permuted))
+    scale = np.abs(first.velocity).max()
+    np.testing.assert_allclose(second.velocity, first.velocity[order], rtol=0, atol=1e-5 * scale)
+    np.testing.assert_allclose(second.a_max, first.a_max[order], rtol=1e-5)
+    np.testing.assert_array_equal(second.n_panels, first.n_panels[order])
+
+
+# -- the pieces -------------------------------------------------------------------------------
+
+
+def test_isolated_responses_are_shared_by_rotated_copies() -> None:
+    rng = np.random.default_rng(9)
+    base = box(-0.2, -0.1, 0.2, 0.1)
+    bodies = []
+    for angle, shift in zip(rng.uniform(-3, 3, 5), rng.uniform(-5, 5, (5, 2)), strict=True):
+        rotation = np.array(
+            [[math.cos(angle), -math.sin(angle)], [math.sin(angle), math.cos(angle)]]
+        )
+        bodies.append(base @ rotation.T + shift)
+    bodies.append(np.array([[0.0, 0.0], [1.0, 0.0], [0.2, 0.7]]))  # another shape
+    shared, shapes = local_fields._isolated_responses(tuple(bodies), None)
+    assert len(np.unique(shapes.shape)) == 2
+    for i, body in enumerate(bodies):
+        alone, _ = local_fields._isolated_responses((body + 0.0,), None)
+        for name in ("centres", "kappa", "mu", "dipole_w", "dipole_l"):
+            np.testing.assert_allclose(
+                getattr(shared, name)[i], getattr(alone, name)[0], rtol=1e-9, atol=1e-12
+            )
+        starts, _, mask = shapes.panels(np.array([i]))
+        np.testing.assert_allclose(starts[0][mask[0]], body, atol=1e-12)
+
+
+def test_far_field_cells_match_pair_sums() -> None:
+    rng = np.random.default_rng(10)
+    problem = problem_of(random_layout(300, rng))
+    response, _ = local_fields._isolated_responses(problem.bodies, None)
+    bodies = local_fields._far_bodies(problem, response)
+    near, goal = local_fields._exact_sets(problem, 8, 4)
+    robot_index = np.full(len(problem.bodies), -1)
+    robot_index[problem.body_robot >= 0] = np.arange(len(bodies.centres))
+    excluded = np.concatenate([near, goal, problem.robot_body[:, None]], axis=1)
+    excluded = np.where(excluded >= 0, robot_index[np.maximum(excluded, 0)], -1)
+    cells = local_fields._far_field(problem, bodies, excluded)
+    # Reference: every far body pair by pair, the sink's stream at each body.
+    n, count = problem.n_fields, len(bodies.centres)
+    weight = np.ones((n, count))
+    rows = np.broadcast_to(np.arange(n)[:, None], excluded.shape)
+    weight[rows[excluded >= 0], excluded[excluded >= 0]] = 0.0
+    targets = local_fields._Targets(
+        problem.positions[:, 0] + 1j * problem.positions[:, 1],
+        problem.goals[:, 0] + 1j * problem.goals[:, 1],
+        problem.uniform_speed * np.exp(1j * problem.alphas),
+        -problem.goal_strength / (2 * math.pi),
+    )
+    index = np.broadcast_to(np.arange(count), (n, count))
+    w0, _, w1, _, _ = local_fields._pair_sums(bodies, index, weight, weight, targets)
+    # The a-independent part: far cells take the sink's stream at the cell centre (measured:
+    # median error 5 % of the median, max 5 % of the largest); the push part is a plain
+    # multipole sum (measured: below 1 %).
+    assert np.median(np.abs(cells.w0 - w0)) < 0.1 * np.median(np.abs(w0))
+    assert np.max(np.abs(cells.w0 - w0)) < 0.1 * np.max(np.abs(w0))
+    assert np.max(np.abs(cells.w1 - w1)) < 0.02 * np.max(np.abs(w1))
+    np.testing.assert_allclose(cells.lkl, weight @ bodies.kappa, rtol=1e-9)
