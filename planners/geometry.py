@@ -13,6 +13,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.spatial
 
 GEOMETRY_TOLERANCE_M = 1e-9
 """Distance below which two points or a point and a line count as coincident, metres."""
@@ -925,6 +926,51 @@ def union_boundary_panels(
     return pieces.panels(pieces.cover_count == 0, max_panel_length)
 
 
+_DENSE_BOX_TEST_PAIRS = 65536
+"""Below this many point-box pairs, :func:`_points_in_boxes` tests all pairs at once."""
+
+
+def _points_in_boxes(points: np.ndarray, boxes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Index pairs ``(point, box)`` with the point inside the (closed) box.
+
+    Few pairs are tested densely; otherwise boxes no larger than twice the median size go into
+    a k-d tree over their centres (a ball query with their largest half-diagonal finds every
+    candidate) and the few larger ones are tested densely.
+    """
+
+    def dense(rows: np.ndarray, cols: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        p, b = points[rows], boxes[cols]
+        hit = (
+            (p[:, None, 0] >= b[None, :, 0])
+            & (p[:, None, 0] <= b[None, :, 2])
+            & (p[:, None, 1] >= b[None, :, 1])
+            & (p[:, None, 1] <= b[None, :, 3])
+        )
+        i, j = np.nonzero(hit)
+        return rows[i], cols[j]
+
+    all_points = np.arange(len(points))
+    if len(points) * len(boxes) <= _DENSE_BOX_TEST_PAIRS:
+        return dense(all_points, np.arange(len(boxes)))
+    half = 0.5 * np.hypot(boxes[:, 2] - boxes[:, 0], boxes[:, 3] - boxes[:, 1])
+    small = half <= 2.0 * np.median(half)
+    large_points, large_boxes = dense(all_points, np.flatnonzero(~small))
+    small_index = np.flatnonzero(small)
+    centres = 0.5 * (boxes[small_index, :2] + boxes[small_index, 2:])
+    tree = scipy.spatial.cKDTree(centres)
+    found = tree.query_ball_point(points, r=float(half[small_index].max()) + 1e-12)
+    counts = np.array([len(f) for f in found])
+    rows = np.repeat(all_points, counts)
+    cols = small_index[np.concatenate(found).astype(int)] if counts.sum() else rows[:0]
+    b = boxes[cols]
+    p = points[rows]
+    hit = (p[:, 0] >= b[:, 0]) & (p[:, 0] <= b[:, 2]) & (p[:, 1] >= b[:, 1]) & (p[:, 1] <= b[:, 3])
+    point = np.concatenate([large_points, rows[hit]])
+    box = np.concatenate([large_boxes, cols[hit]])
+    order = np.lexsort((box, point))
+    return point[order], box[order]
+
+
 def containing_bodies(points: object, polygons: Sequence[np.ndarray]) -> np.ndarray:
     """(P, 2) pairs ``(point, body)`` such that the point lies inside the body.
 
@@ -938,14 +984,7 @@ def containing_bodies(points: object, polygons: Sequence[np.ndarray]) -> np.ndar
     pts = as_points(points, "points")
     if not polygons or len(pts) == 0:
         return np.zeros((0, 2), dtype=int)
-    boxes = bounding_boxes(polygons)
-    in_box = (
-        (pts[:, None, 0] >= boxes[None, :, 0])
-        & (pts[:, None, 0] <= boxes[None, :, 2])
-        & (pts[:, None, 1] >= boxes[None, :, 1])
-        & (pts[:, None, 1] <= boxes[None, :, 3])
-    )
-    point, body = np.nonzero(in_box)
+    point, body = _points_in_boxes(pts, bounding_boxes(polygons))
     starts, ends, _ = _stack_polygons(polygons)
     counts = np.array([len(p) for p in polygons])
     offsets = np.cumsum(counts) - counts

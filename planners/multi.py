@@ -563,12 +563,19 @@ class PanelMethodPlanner:
             return np.zeros(len(u), dtype=bool)
         blocking_robots = body_robot[blocking]
         keep = np.setdiff1d(np.arange(len(bodies)), blocking)
-        remap = np.full(len(bodies), -1)
-        remap[keep] = np.arange(len(keep))
         asked = candidates[solved].copy()
         asked &= ~np.isin(solved, blocking_robots[blocking_robots >= 0])
+        if cfg.solver == "local" and np.any(asked):
+            near, radii = self._near_exactly(snap, solved, [bodies[b] for b in blocking])
+            asked &= near
+            if np.any(asked):
+                keep = np.intersect1d(
+                    keep, self._bodies_near(bodies, body_robot, snap, solved, asked, radii)
+                )
         if not np.any(asked):
             return np.zeros(len(u), dtype=bool)
+        remap = np.full(len(bodies), -1)
+        remap[keep] = np.arange(len(keep))
         own = robot_body[solved[asked]]
         own = np.where(own >= 0, remap[np.maximum(own, 0)], -1)
         problem = field_problem(
@@ -687,6 +694,65 @@ class PanelMethodPlanner:
         dodged[robot] = True
         directions[robot] = direction
         return dodged, directions
+
+    def _near_exactly(
+        self, snap: _Snapshot, solved: np.ndarray, blocking: list[np.ndarray]
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Solved robots with a blocking body in their exact neighbourhood (the ``local``
+        solver's view), and the neighbourhood radii.
+
+        The local approximation keeps a robot's ``local_neighbours`` nearest robots and its
+        goal's ``local_goal_neighbours`` nearest exactly and sees the rest as multipoles, which
+        cannot express a passage closed by a body touching an obstacle. So only robots whose
+        position (goal) lies within the distance of its k-th nearest robot of a blocking body's
+        centre are tested for yielding.
+
+        Returns:
+            ``(near (n_p,) bool, radii (2, n_p))``: radii round positions and goals, metres.
+        """
+        cfg = self.config
+        centres = np.array([b.mean(axis=0) for b in blocking]).reshape(-1, 2)
+        robot_centres = snap.positions[snap.active | snap.arrived]
+        near = np.zeros(len(solved), dtype=bool)
+        radii = np.zeros((2, len(solved)))
+        if len(robot_centres) == 0 or len(centres) == 0:
+            return near, radii
+        tree = scipy.spatial.cKDTree(robot_centres)
+        blockers = scipy.spatial.cKDTree(centres)
+        points = (snap.positions[solved], snap.goals[solved])
+        counts = (cfg.local_neighbours, cfg.local_goal_neighbours)
+        for row, (where, count) in enumerate(zip(points, counts, strict=True)):
+            if count <= 0:
+                continue
+            # k + 1: a robot's own centre is among the nearest to its position.
+            k = min(count + 1, len(robot_centres))
+            radius, _ = tree.query(where, k=k)
+            radii[row] = np.asarray(radius).reshape(len(solved), -1)[:, -1]
+            gap, _ = blockers.query(where, k=1)
+            near |= np.asarray(gap) <= radii[row]
+        return near, radii
+
+    @staticmethod
+    def _bodies_near(
+        bodies: list[np.ndarray],
+        body_robot: np.ndarray,
+        snap: _Snapshot,
+        solved: np.ndarray,
+        asked: np.ndarray,
+        radii: np.ndarray,
+    ) -> np.ndarray:
+        """Obstacle bodies and the robot bodies within twice the neighbourhood radius of an
+        asked robot or its goal: all the yield test's local solve needs to see."""
+        robot_bodies = np.flatnonzero(body_robot >= 0)
+        relevant = np.flatnonzero(body_robot < 0)
+        if len(robot_bodies) == 0:
+            return relevant
+        centres = np.array([bodies[b].mean(axis=0) for b in robot_bodies])
+        points = np.concatenate([snap.positions[solved[asked]], snap.goals[solved[asked]]])
+        reach = 2.0 * np.concatenate([radii[0, asked], radii[1, asked]])
+        found = scipy.spatial.cKDTree(centres).query_ball_point(points, reach)
+        hits = np.unique(np.concatenate([np.asarray(f, dtype=int) for f in found]))
+        return np.union1d(relevant, robot_bodies[hits])
 
     def _covered(
         self, problem: FieldProblem, solved: np.ndarray, n: int

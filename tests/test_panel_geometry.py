@@ -274,3 +274,22 @@ def test_overlapping_box_pairs_matches_brute_force() -> None:
         and np.all(boxes[j, :2] - 0.05 <= boxes[i, 2:] + 0.05)
     }
     assert pairs == brute
+
+
+def test_containing_bodies_with_many_bodies_matches_the_dense_box_test() -> None:
+    import panelnav.planners.geometry as geometry
+
+    rng = np.random.default_rng(0)
+    unit = np.array([[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0], [-1.0, 1.0]])
+    polygons = [c + rng.uniform(0.1, 0.4) * unit for c in rng.uniform(-15, 15, (400, 2))]
+    polygons.append(np.array([[-20.0, -1.0], [20.0, -1.0], [20.0, 1.0], [-20.0, 1.0]]))
+    points = rng.uniform(-15, 15, (400, 2))
+    found = geometry.containing_bodies(points, polygons)
+    limit = geometry._DENSE_BOX_TEST_PAIRS
+    try:
+        geometry._DENSE_BOX_TEST_PAIRS = 10**12
+        dense = geometry.containing_bodies(points, polygons)
+    finally:
+        geometry._DENSE_BOX_TEST_PAIRS = limit
+    assert len(found) > 50
+    np.testing.assert_array_equal(found, dense)
