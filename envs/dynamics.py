@@ -7,6 +7,7 @@ beyond a robot's limits are clipped, as documented on each model.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import ClassVar
 
@@ -39,11 +40,31 @@ class Holonomic:
         scale = np.where(speed > max_speeds, max_speeds / np.maximum(speed, 1e-12), 1.0)
         return commands * scale[:, None]
 
+    def clip_rows(
+        self, commands: list[list[float]], max_speeds: list[float], max_turn_rates: list[float]
+    ) -> list[list[float]]:
+        """``clip`` on Python floats, row by row (the same arithmetic, so the same result)."""
+        clipped = []
+        for (vx, vy), max_speed in zip(commands, max_speeds, strict=True):
+            speed = math.sqrt(vx * vx + vy * vy)
+            if speed > max_speed:
+                scale = max_speed / max(speed, 1e-12)
+                clipped.append([vx * scale, vy * scale])
+            else:
+                clipped.append([vx, vy])
+        return clipped
+
     def control_velocities(
         self, commands: np.ndarray, headings: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
         """Control-body linear (n, 2) world m/s and angular (n,) rad/s velocities."""
         return commands, np.zeros(len(commands))
+
+    def control_velocity_rows(
+        self, commands: list[list[float]], headings: list[float]
+    ) -> tuple[list[tuple[float, float]], list[float]]:
+        """``control_velocities`` on Python floats: per robot, linear and angular velocity."""
+        return [(vx, vy) for vx, vy in commands], [0.0] * len(commands)
 
 
 @dataclass(frozen=True)
@@ -71,12 +92,31 @@ class Unicycle:
         limits = np.stack([max_speeds, max_turn_rates], axis=1)
         return np.clip(commands, -limits, limits)
 
+    def clip_rows(
+        self, commands: list[list[float]], max_speeds: list[float], max_turn_rates: list[float]
+    ) -> list[list[float]]:
+        """``clip`` on Python floats, row by row (the same arithmetic, so the same result)."""
+        return [
+            [min(max(v, -max_speed), max_speed), min(max(omega, -max_turn), max_turn)]
+            for (v, omega), max_speed, max_turn in zip(
+                commands, max_speeds, max_turn_rates, strict=True
+            )
+        ]
+
     def control_velocities(
         self, commands: np.ndarray, headings: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
         """Control-body linear (n, 2) world m/s and angular (n,) rad/s velocities."""
         forward = np.column_stack([np.cos(headings), np.sin(headings)])
         return commands[:, :1] * forward, commands[:, 1].copy()
+
+    def control_velocity_rows(
+        self, commands: list[list[float]], headings: list[float]
+    ) -> tuple[list[tuple[float, float]], list[float]]:
+        """``control_velocities`` on Python floats: per robot, linear and angular velocity."""
+        cos, sin = np.cos(headings).tolist(), np.sin(headings).tolist()
+        linear = [(v * c, v * s) for (v, _), c, s in zip(commands, cos, sin, strict=True)]
+        return linear, [omega for _, omega in commands]
 
 
 DYNAMICS = {"holonomic": Holonomic, "unicycle": Unicycle}

@@ -30,7 +30,7 @@ from pettingzoo import ParallelEnv
 
 from panelnav.envs.config import NavConfig
 from panelnav.envs.observations import ObservationBuilder
-from panelnav.envs.rewards import CONTACT_KINDS, TERMS, reward_matrix
+from panelnav.envs.rewards import CONTACT_KINDS, TERMS, reward_rows
 from panelnav.envs.scenario import Scenario
 from panelnav.envs.scenario_library import BUILTINS, load_scenario
 from panelnav.envs.sensors import Lidar
@@ -72,7 +72,7 @@ class NavParallelEnv(ParallelEnv):
         self.agents: list[str] = []
         self._live: set[str] = set()
         n = len(self.possible_agents)
-        self._no_contact = np.zeros((len(CONTACT_KINDS), n), dtype=bool)
+        self._no_contact = [(False,) * len(CONTACT_KINDS)] * n
         self._renderer = None
         self.np_random = np.random.default_rng()
         self.metadata = {**self.metadata, "render_fps": round(1.0 / base.control_dt)}
@@ -98,9 +98,14 @@ class NavParallelEnv(ParallelEnv):
         return load_scenario(config.scenario, **params)
 
     def _setup(self, scenario: Scenario) -> None:
+        """Build the world of ``scenario`` at its t = 0 state, and what depends on the scenario
+        alone (kept from the last call when the scenario is the same)."""
+        same_scenario = getattr(self, "scenario", None) is scenario
         self.scenario = scenario
-        self.time_limit_s = float(self.config.time_limit or scenario.time_limit)
         self.world = World(scenario, self.config.dynamics)
+        if same_scenario:
+            return
+        self.time_limit_s = float(self.config.time_limit or scenario.time_limit)
         x0, y0, x1, y1 = scenario.arena.bounds
         self._observer = ObservationBuilder(
             static_polygons=(*self.world.static_polygons, *self.world.wall_polygons),
@@ -118,6 +123,8 @@ class NavParallelEnv(ParallelEnv):
         self._bounds = self.world.dynamics.command_bounds(
             self.world.max_speeds, self.world.max_turn_rates
         )
+        self._bound_rows = self._bounds.tolist()
+        self._goal_rows = self.world.goals.tolist()
 
     def _make_state_space(self) -> spaces.Box:
         n, m = len(self.possible_agents), len(self._base_scenario.moving_obstacles)
@@ -174,7 +181,7 @@ class NavParallelEnv(ParallelEnv):
         self.agents = list(self.possible_agents)
         self._live = set(self.agents)
         positions, headings, velocities, _ = self.world.robot_state()
-        self._distances = np.linalg.norm(positions - self.world.goals, axis=1)
+        self._distances = np.linalg.norm(positions - self.world.goals, axis=1).tolist()
         self._trace = [positions.copy()]
         observations = self._observe(positions, headings, velocities)
         infos = {
@@ -193,25 +200,16 @@ class NavParallelEnv(ParallelEnv):
             positions, headings, velocities, self.world.goals, moving_polygons
         )
 
-    def _validate_actions(self, actions: ActionDict) -> np.ndarray:
-        """(n, 2) physical commands from an action dict (zeros for agents not live)."""
+    def _validate_actions(self, actions: ActionDict) -> list[list[float]]:
+        """Per robot, its physical command ``[a, b]`` from an action dict (zeros for agents not
+        live)."""
         if not isinstance(actions, dict):
             raise TypeError(f"actions: expected a dict agent -> action, got {type(actions)}")
         agents = self.agents
         if actions.keys() == self._live:
-            # Fast path: one array for all agents; any doubt goes to the per-agent checks below,
-            # which name the culprit.
-            try:
-                array = np.array([actions[a] for a in agents], dtype=float)
-            except (TypeError, ValueError):
-                array = None
-            if array is not None and array.shape == (len(agents), 2) and np.isfinite(array).all():
-                np.clip(array, -1.0, 1.0, out=array)
-                if len(agents) == len(self.possible_agents):
-                    return array * self._bounds
-                commands = np.zeros((len(self.possible_agents), 2))
-                commands[[self._index[a] for a in agents]] = array
-                return commands * self._bounds
+            commands = self._plain_commands(actions)
+            if commands is not None:
+                return commands
         for agent in actions:
             if agent not in self._index:
                 raise ValueError(f"actions: unknown agent {agent!r}")
@@ -233,32 +231,52 @@ class NavParallelEnv(ParallelEnv):
             if not np.all(np.isfinite(array)):
                 raise ValueError(f"actions[{agent!r}]: must be finite, got {array.tolist()}")
             commands[self._index[agent]] = np.clip(array, -1.0, 1.0)
-        return commands * self._bounds
+        return (commands * self._bounds).tolist()
+
+    def _plain_commands(self, actions: ActionDict) -> list[list[float]] | None:
+        """``_validate_actions`` for the common case, every live agent's action a finite float
+        array of shape (2,), computed with Python floats (the same arithmetic); None on any
+        doubt, for the full checks to name the culprit."""
+        commands = [[0.0, 0.0] for _ in self.possible_agents]
+        index, bounds = self._index, self._bound_rows
+        for agent in self.agents:
+            action = actions[agent]
+            if type(action) is not np.ndarray or action.shape != (2,):
+                return None
+            if action.dtype.char not in "efd":
+                return None
+            x, y = action.tolist()
+            if not (math.isfinite(x) and math.isfinite(y)):
+                return None
+            i = index[agent]
+            x_bound, y_bound = bounds[i]
+            commands[i] = [min(max(x, -1.0), 1.0) * x_bound, min(max(y, -1.0), 1.0) * y_bound]
+        return commands
 
     def _contact_lists(
         self, contacts: list, new_contacts: list
-    ) -> tuple[np.ndarray, list[list[tuple[str, int]]], list[list[tuple[str, int]]]]:
-        """The (4, n) bool matrix of robots touching each contact kind (rows in
-        ``CONTACT_KINDS`` order), and per robot the (kind, other) pairs touched and begun this
-        step (a robot-robot contact is listed for both robots)."""
+    ) -> tuple[list[tuple[bool, ...]], list[list[tuple[str, int]]], list[list[tuple[str, int]]]]:
+        """Per robot, whether it touched each contact kind (in ``CONTACT_KINDS`` order), and
+        the (kind, other) pairs touched and begun this step (a robot-robot contact is listed
+        for both robots)."""
         n = len(self.possible_agents)
         touched: list[list[tuple[str, int]]] = [[] for _ in range(n)]
         began: list[list[tuple[str, int]]] = [[] for _ in range(n)]
         if not contacts:
             return self._no_contact, touched, began
-        in_contact = np.zeros((len(CONTACT_KINDS), n), dtype=bool)
+        in_contact = [[False] * len(CONTACT_KINDS) for _ in range(n)]
         row = {kind: i for i, kind in enumerate(CONTACT_KINDS)}
         for contact in contacts:
-            in_contact[row[contact.kind], contact.robot] = True
+            in_contact[contact.robot][row[contact.kind]] = True
             touched[contact.robot].append((contact.kind, contact.other))
             if contact.kind == "robot":
-                in_contact[row["robot"], contact.other] = True
+                in_contact[contact.other][row["robot"]] = True
                 touched[contact.other].append(("robot", contact.robot))
         for contact in new_contacts:
             began[contact.robot].append((contact.kind, contact.other))
             if contact.kind == "robot":
                 began[contact.other].append(("robot", contact.robot))
-        return in_contact, touched, began
+        return [tuple(flags) for flags in in_contact], touched, began
 
     def step(self, actions: ActionDict) -> tuple[dict, dict, dict, dict, dict]:
         """Advance one control period; see the module docstring for the semantics."""
@@ -266,15 +284,22 @@ class NavParallelEnv(ParallelEnv):
             raise RuntimeError("step: the episode is over; call reset()")
         world = self.world
         commands = self._validate_actions(actions)
-        active_before = world.active.copy()
-        world.set_commands(commands)
+        # Python lists: for a handful of robots, plain floats beat numpy's per-call cost.
+        active_before = world.active.tolist()
+        world.set_command_rows(commands)
         contacts = world.step()
         positions, headings, velocities, _ = world.robot_state()
-        offsets = positions - world.goals
-        distances = np.sqrt((offsets * offsets).sum(axis=1))
+        distances = [
+            math.sqrt((x - goal_x) * (x - goal_x) + (y - goal_y) * (y - goal_y))
+            for (x, y), (goal_x, goal_y) in zip(positions.tolist(), self._goal_rows, strict=True)
+        ]
         in_contact, touched, began = self._contact_lists(contacts, world.new_contacts)
-        arrived_now = active_before & (distances <= self.scenario.goal_tolerance)
-        terms = reward_matrix(
+        tolerance = self.scenario.goal_tolerance
+        arrived_now = [
+            active and distance <= tolerance
+            for active, distance in zip(active_before, distances, strict=True)
+        ]
+        terms = reward_rows(
             self.config.reward_weights,
             self._distances,
             distances,
@@ -286,33 +311,31 @@ class NavParallelEnv(ParallelEnv):
         self._distances = distances
         terminated = arrived_now
         if self.config.collision == "terminate" and contacts:
-            collided = in_contact.any(axis=0) & active_before
-            terminated = terminated | collided
-        for i in np.flatnonzero(terminated).tolist():
-            world.deactivate(i, arrived=bool(arrived_now[i]))
+            terminated = [
+                done or (active and any(flags))
+                for done, active, flags in zip(arrived_now, active_before, in_contact, strict=True)
+            ]
+        for i, done in enumerate(terminated):
+            if done:
+                world.deactivate(i, arrived=arrived_now[i])
         truncate = world.time_s >= self.time_limit_s - 1e-9
         observations_all = self._observe(positions, headings, velocities)
         self._trace.append(positions)
 
-        # Python lists: indexing them per agent is far cheaper than numpy scalars.
-        term_rows = terms.tolist()
-        terminated_list = terminated.tolist()
         arrived_list = world.arrived.tolist()
-        distance_list = distances.tolist()
         time_s = world.time_s
         observations, rewards, terminations, truncations, infos = {}, {}, {}, {}, {}
         for agent in self.agents:
             i = self._index[agent]
             observations[agent] = observations_all[i]
-            agent_terms = {name: row[i] for name, row in zip(TERMS, term_rows, strict=True)}
-            rewards[agent] = sum(agent_terms.values())
-            terminations[agent] = terminated_list[i]
-            truncations[agent] = truncate and not terminated_list[i]
+            rewards[agent] = sum(terms[i])
+            terminations[agent] = terminated[i]
+            truncations[agent] = truncate and not terminated[i]
             infos[agent] = {
-                "reward_terms": agent_terms,
+                "reward_terms": dict(zip(TERMS, terms[i], strict=True)),
                 "contacts": touched[i],
                 "new_contacts": began[i],
-                "distance_to_goal": distance_list[i],
+                "distance_to_goal": distances[i],
                 "arrived": arrived_list[i],
                 "time_s": time_s,
             }

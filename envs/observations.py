@@ -24,8 +24,60 @@ from dataclasses import dataclass
 import numpy as np
 from gymnasium import spaces
 
-from panelnav.envs.sensors import Lidar, nearest_neighbours, segments_from_polygons
+from panelnav.envs.sensors import (
+    _TABLE_SIGNS,
+    Lidar,
+    _neighbour_slots,
+    _RayCaster,
+    _segment_table,
+    segments_from_polygons,
+)
 from panelnav.envs.snapshot import rectangle_corners
+
+
+@dataclass(frozen=True)
+class _SegmentLayout:
+    """Where every lidar segment comes from, for one count of moving-obstacle vertices."""
+
+    caster: _RayCaster
+    """The lidar's ray caster, its static segments filled in: each robot's lidar sees every
+    segment but its own body's."""
+    dynamic: np.ndarray
+    """(4, S_dynamic) view of the caster's segment table: moving obstacles and robot bodies,
+    rewritten at every build."""
+    dynamic_source: np.ndarray
+    """(4, S_dynamic) index of each dynamic entry in the flattened (S_dynamic, 2) vertex list
+    (moving polygons, then robot corners)."""
+    dynamic_values: np.ndarray
+    """(4, S_dynamic) buffer for the dynamic entries before their signs."""
+    ray_terms: tuple[np.ndarray, ...]
+    """Views of the (2, 2, n, R) products ``(cos h, sin h)[i] * (cos r, sin r)[j]`` (the
+    workspace's ``ray_products``) and of the caster's ray directions, in the order
+    ``(cos cos, sin sin, dx, sin cos, cos sin, dy)``."""
+
+
+class _Workspace:
+    """Buffers of ``ObservationBuilder.build`` for n robots and R rays, with the views of them
+    it reads and writes (at these sizes, making and slicing arrays costs more than the
+    arithmetic). Everything in it is rewritten at every build."""
+
+    def __init__(self, n: int, lidar: Lidar) -> None:
+        # to_robot[i] = [[cos, -sin], [sin, cos]] of robot i's heading maps a world-frame row
+        # vector into its frame (v @ to_robot[i]); its transpose maps the body frame back.
+        self.to_robot = np.empty((n, 2, 2))
+        self.to_world = self.to_robot.transpose(0, 2, 1)
+        rotation = self.to_robot.reshape(n, 4)
+        self.cos, self.minus_sin, self.sin, self.cos_again = rotation.T
+        self.cos_sin = rotation[:, 0::2]  # (n, 2)
+        self.cos_sin_by_robot = self.cos_sin.T  # (2, n)
+        self.heading_factors = self.cos_sin_by_robot[:, None, :, None]
+        self.ray_factors = lidar._ray_cos_sin[None, :, None, :]
+        self.ray_products = np.empty((2, 2, n, lidar.n_rays))
+        self.corners = np.empty((n, 4, 2))
+        self.own = np.empty((n, 2, 2))  # goal offset and velocity, world frame
+        self.goal_offset, self.velocity = self.own[:, 0], self.own[:, 1]
+        self.own_robot = np.empty((n, 2, 2))  # the same in the robot frame
+        self.own_flat = self.own_robot.reshape(n, 4)
 
 
 @dataclass(frozen=True)
@@ -81,16 +133,13 @@ class ObservationBuilder:
         self.neighbour_range = neighbour_range
         self.sizes = sizes
         self.layout = ObservationLayout(lidar.n_rays, n_neighbours)
-        self._static_starts, self._static_ends = segments_from_polygons(static_polygons)
+        self._static_table = _segment_table(*segments_from_polygons(static_polygons))
         n = len(sizes)
-        # Owners: robots are 0..n-1; everything else -1, which no robot excludes.
-        self._static_owner = np.full(len(self._static_starts), -1)
-        self._robot_owner = np.repeat(np.arange(n), 4)
-        self._self_ids = np.arange(n)
         # (n, 4, 2) robot corners relative to the centre in the body frame, counter-clockwise
         # (the order of ``rectangle_corners``).
         self._body_corners = rectangle_corners(np.zeros((n, 2)), np.zeros(n), sizes)
-        self._segment_layout: tuple[int, ...] | None = None
+        self._segment_layouts: dict[tuple[int, ...], _SegmentLayout] = {}
+        self._work = _Workspace(n, lidar)
         self._slices = self.layout.slices
         self._neighbour_present = np.ones(n, dtype=bool)
         goal_bound = 2.0 * arena_diagonal
@@ -98,6 +147,17 @@ class ObservationBuilder:
         low, high = self._bounds(goal_bound, speed_bound)
         self.low, self.high = low, high
         self.space = spaces.Box(low=low, high=high, dtype=np.float32)
+
+    def __getstate__(self) -> dict:
+        # Buffers and their views: views do not survive pickling, so rebuild them on loading.
+        state = self.__dict__.copy()
+        del state["_work"], state["_segment_layouts"]
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._segment_layouts = {}
+        self._work = _Workspace(len(self.sizes), self.lidar)
 
     def _bounds(self, goal_bound: float, speed_bound: float) -> tuple[np.ndarray, np.ndarray]:
         layout = self.layout
@@ -114,42 +174,65 @@ class ObservationBuilder:
         high[s["neighbours"]] = np.tile(per_slot_high, self.n_neighbours)
         return low, high
 
-    def _segments(
-        self, robot_corners: np.ndarray, moving_polygons: tuple[np.ndarray, ...]
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Every segment the lidar sees, (S, 2) starts and ends, and (S,) owners: static
-        obstacles and walls, moving obstacles, then the robots' bodies (4 edges each)."""
-        layout = tuple(len(p) for p in moving_polygons)
-        if layout != self._segment_layout:
-            # The vertex buffer's structure is fixed for an episode: build it once.
-            n_static = len(self._static_starts)
-            n_moving = sum(layout)
-            n_robot = robot_corners.size // 2
-            total = n_static + n_moving + n_robot
-            vertices = np.empty((total, 2))
-            vertices[:n_static] = self._static_starts
-            next_index = np.empty(total, dtype=np.intp)
-            offset = n_static
-            for count in (*layout, *([4] * (n_robot // 4))):
-                ring = np.arange(offset, offset + count)
-                next_index[offset : offset + count] = np.roll(ring, -1)
-                offset += count
-            ends = np.empty((total, 2))
-            ends[:n_static] = self._static_ends
-            self._vertices, self._ends, self._next_index = vertices, ends, next_index
-            self._moving_rows = slice(n_static, n_static + n_moving)
-            self._robot_rows = slice(n_static + n_moving, total)
-            self._owners = np.concatenate(
-                [self._static_owner, np.full(n_moving, -1), self._robot_owner]
-            )
-            self._segment_layout = layout
-        vertices, ends = self._vertices, self._ends
+    def _segment_layout(self, moving_sizes: tuple[int, ...]) -> _SegmentLayout:
+        """The segment layout for moving polygons of these vertex counts (built once)."""
+        layout = self._segment_layouts.get(moving_sizes)
+        if layout is not None:
+            return layout
+        n = len(self.sizes)
+        n_static = self._static_table.shape[2]
+        ring_sizes = (*moving_sizes, *([4] * n))
+        n_dynamic = sum(ring_sizes)
+        # Segment s of the dynamic part runs from vertex s to the next vertex of its ring.
+        starts = np.arange(n_dynamic)
+        ring_starts = np.repeat(np.cumsum((0, *ring_sizes[:-1])), ring_sizes)
+        ring_lengths = np.repeat(ring_sizes, ring_sizes)
+        ends = ring_starts + (starts - ring_starts + 1) % ring_lengths
+        # Table rows (before their signs): start y, end y, start x, end x (x at even, y at odd
+        # flat indices).
+        dynamic_source = np.stack([2 * starts + 1, 2 * ends + 1, 2 * starts, 2 * ends])
+        n_segments = n_static + n_dynamic
+        # Owners: robot i owns its 4 body edges, the last 4 n segments; nothing else is owned.
+        owners = np.concatenate([np.full(n_segments - 4 * n, -1), np.repeat(range(n), 4)])
+        keep = np.arange(n)[:, None] != owners[None, :]
+        caster = _RayCaster(n, self.lidar.n_rays, n_segments, self.lidar.max_range_m, keep)
+        caster.table[..., :n_static] = self._static_table
+        products, ray_dirs = self._work.ray_products, caster.ray_dirs
+        layout = _SegmentLayout(
+            caster=caster,
+            dynamic=caster.table.reshape(4, n_segments)[:, n_static:],
+            dynamic_source=dynamic_source,
+            dynamic_values=np.empty(dynamic_source.shape),
+            ray_terms=(
+                products[0, 0],
+                products[1, 1],
+                ray_dirs[0],
+                products[1, 0],
+                products[0, 1],
+                ray_dirs[1],
+            ),
+        )
+        self._segment_layouts[moving_sizes] = layout
+        return layout
+
+    def _ranges(self, positions: np.ndarray, moving_polygons: tuple[np.ndarray, ...]) -> np.ndarray:
+        """(n, R) lidar ranges, metres, against static obstacles and walls, moving obstacles
+        and the other robots' bodies (the workspace's corners), from the workspace's
+        headings. The result is a buffer, overwritten by the next build."""
+        work = self._work
+        layout = self._segment_layout(tuple(len(p) for p in moving_polygons))
         if moving_polygons:
-            vertices[self._moving_rows] = np.concatenate(moving_polygons)
-        vertices[self._robot_rows] = robot_corners.reshape(-1, 2)
-        dynamic = slice(self._moving_rows.start, None)
-        ends[dynamic] = vertices[self._next_index[dynamic]]
-        return vertices, ends, self._owners
+            vertices = np.concatenate([*moving_polygons, work.corners.reshape(-1, 2)])
+        else:
+            vertices = work.corners
+        np.take(vertices, layout.dynamic_source, out=layout.dynamic_values, mode="clip")
+        np.multiply(layout.dynamic_values, _TABLE_SIGNS, layout.dynamic)
+        # Rotate the robot-frame rays by each heading (angle addition).
+        np.multiply(work.heading_factors, work.ray_factors, work.ray_products)
+        cos_cos, sin_sin, dx, sin_cos, cos_sin, dy = layout.ray_terms
+        np.subtract(cos_cos, sin_sin, dx)
+        np.add(sin_cos, cos_sin, dy)
+        return layout.caster.cast(positions)
 
     def build(
         self,
@@ -159,40 +242,42 @@ class ObservationBuilder:
         goals: np.ndarray,
         moving_polygons: tuple[np.ndarray, ...],
     ) -> np.ndarray:
-        """(n, size) observations of every robot (rows of inactive robots are valid too)."""
+        """(n, size) observations of every robot (rows of inactive robots are valid too).
+
+        Args:
+            positions: (n, 2) robot centres, world frame, metres.
+            headings: (n,) robot headings, world frame, radians CCW from +x.
+            velocities: (n, 2) robot velocities, world frame, m/s.
+            goals: (n, 2) goal positions, world frame, metres.
+            moving_polygons: every moving obstacle's current (k, 2) polygon, world frame,
+                metres, with the same vertex counts at every call of an episode.
+        """
         n = len(positions)
-        cos, sin = np.cos(headings), np.sin(headings)
-        # to_robot[i] maps a world-frame row vector into robot i's frame (v @ to_robot[i]); its
-        # transpose maps the body frame back to the world.
-        to_robot = np.empty((n, 2, 2))
-        to_robot[:, 0, 0] = cos
-        to_robot[:, 1, 1] = cos
-        to_robot[:, 1, 0] = sin
-        np.negative(sin, out=to_robot[:, 0, 1])
-        corners = self._body_corners @ to_robot.transpose(0, 2, 1)
-        corners += positions[:, None, :]
-        starts, ends, owners = self._segments(corners, moving_polygons)
-        ranges = self.lidar.scan(positions, headings, starts, ends, owners, self._self_ids)
-        rel_pos, rel_vel, mask = nearest_neighbours(
+        work = self._work
+        np.cos(headings, work.cos)
+        np.sin(headings, work.sin)
+        np.copyto(work.cos_again, work.cos)
+        np.negative(work.sin, work.minus_sin)
+        np.matmul(self._body_corners, work.to_world, work.corners)
+        np.add(work.corners, positions[:, None, :], work.corners)
+        ranges = self._ranges(positions, moving_polygons)
+        neighbours = _neighbour_slots(
             positions,
             velocities,
-            headings,
+            work.cos_sin_by_robot,
             self._neighbour_present,
             self.n_neighbours,
             self.neighbour_range,
         )
-        s = self._slices
-        observation = np.empty((n, self.layout.size), dtype=np.float32)
-        own = np.empty((n, 2, 2))
-        np.subtract(goals, positions, out=own[:, 0])
-        own[:, 1] = velocities
-        observation[:, 0:4] = (own @ to_robot).reshape(n, 4)
-        observation[:, 4] = cos
-        observation[:, 5] = sin
-        observation[:, s["lidar"]] = ranges
-        neighbours = observation[:, s["neighbours"]].reshape(n, self.n_neighbours, 5)
-        neighbours[..., 0:2] = rel_pos
-        neighbours[..., 2:4] = rel_vel
-        neighbours[..., 4] = mask
+        np.subtract(goals, positions, work.goal_offset)
+        np.copyto(work.velocity, velocities)
+        np.matmul(work.own, work.to_robot, work.own_robot)
+        observation = np.concatenate(
+            [work.own_flat, work.cos_sin, ranges, neighbours.reshape(n, -1)],
+            axis=1,
+            dtype=np.float32,
+        )
         # Rounding to float32 before clipping to float32 bounds gives the same result as after.
-        return np.clip(observation, self.low, self.high, out=observation)
+        # (No entry can be a zero of the other sign than a zero bound, so this is ``np.clip``.)
+        np.maximum(observation, self.low, out=observation)
+        return np.minimum(observation, self.high, out=observation)

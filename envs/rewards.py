@@ -98,6 +98,56 @@ def reward_matrix(
     return terms
 
 
+def reward_rows(
+    weights: RewardWeights,
+    distance_before: list[float],
+    distance_after: list[float],
+    arrived_now: list[bool],
+    in_contact: list[tuple[bool, bool, bool, bool]],
+    active: list[bool],
+    control_dt_s: float,
+) -> list[tuple[float, ...]]:
+    """:func:`reward_matrix` on Python floats, one tuple of terms per robot (in :data:`TERMS`
+    order): the same arithmetic, so the same values, without numpy's per-call cost.
+
+    Args:
+        weights: the term weights.
+        distance_before, distance_after: per robot, distance to goal at the start and at the
+            end of the step, metres.
+        arrived_now: per robot, whether it arrived during this step.
+        in_contact: per robot, whether it touched each kind of :data:`CONTACT_KINDS` (in that
+            order) during the step.
+        active: per robot, whether it was active during the step; others get 0 everywhere.
+        control_dt_s: the step's duration, seconds.
+    """
+    progress = weights.progress
+    arrival = float(weights.arrival)
+    # numpy multiplies an int weight by the arrival flags as integers: 0, never -0.0.
+    arrival_zero = 0.0 * arrival if isinstance(weights.arrival, float) else 0.0
+    w_robot, w_static, w_moving, w_wall = (
+        getattr(weights, f"collision_{kind}") for kind in CONTACT_KINDS
+    )
+    time_term = weights.time_per_s * control_dt_s
+    rows = []
+    for before, after, arrived, (robot, static, moving, wall), is_active in zip(
+        distance_before, distance_after, arrived_now, in_contact, active, strict=True
+    ):
+        mask = float(is_active)
+        # ``+ 0.0`` turns the -0.0 of a negative weight times "no contact" into 0.0.
+        rows.append(
+            (
+                (before - after) * progress * mask,
+                arrival if arrived and is_active else arrival_zero,
+                w_robot * float(robot and is_active) + 0.0,
+                w_static * float(static and is_active) + 0.0,
+                w_moving * float(moving and is_active) + 0.0,
+                w_wall * float(wall and is_active) + 0.0,
+                time_term * mask,
+            )
+        )
+    return rows
+
+
 def reward_terms(
     weights: RewardWeights,
     distance_before: np.ndarray,

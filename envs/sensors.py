@@ -14,7 +14,7 @@ from functools import cached_property
 
 import numpy as np
 
-_MAX_PAIRS_PER_CHUNK = 8192
+_MAX_PAIRS_PER_CHUNK = 20000
 """Ray-segment pairs evaluated at once. Small blocks keep every temporary (64 kB) in cache and
 in the allocator's pool; one big block is several times slower per pair."""
 
@@ -24,6 +24,9 @@ a vertex shared by two edges never slips between them."""
 
 _DEGENERATE_SIN = 1e-12
 """|sin| of the angle a segment subtends at the origin below which it is seen edge-on."""
+
+_NEVER_SEEN_SIN = 2.0
+"""A |sin| no computed angle reaches: as the edge-on threshold, it leaves a pair unseen."""
 
 _HIT_SCALE = 1e6 / _ANGLE_TOL
 """Scale of the wedge tests, 1/metres: large enough that a hit's own range wins the minimum
@@ -68,34 +71,253 @@ def segments_from_polygons(
     return np.concatenate(starts), np.concatenate(ends)
 
 
-def _best_inverse_ranges(
-    ray_dirs: np.ndarray,
-    start_side: np.ndarray,
-    end_side: np.ndarray,
-    inverse_range: np.ndarray,
-) -> np.ndarray:
-    """``1 / range`` of the nearest segment hit along each ray of a block (0 if none).
+_WEDGE_OFFSET = _HIT_SCALE * _ANGLE_TOL
+"""Constant term of the scaled wedge tests (see ``_best_inverse_ranges``)."""
+
+_TABLE_ROWS = np.array([1, 3, 0, 2])
+_TABLE_SIGNS = np.array([[-1.0], [1.0], [1.0], [-1.0]])
+"""Rows of ``[starts | ends].T`` (start y, end y, start x, end x) and their signs in the order
+of ``_segment_table``."""
+
+_ORIGIN_TABLE = np.array([[0.0, 0.0, 1.0, -1.0], [-1.0, 1.0, 0.0, 0.0]])
+"""``origin @ _ORIGIN_TABLE`` is a ray origin ``(x, y)`` in table form, ``-y, y, x, -x``."""
+
+
+def _segment_table(seg_starts: np.ndarray, seg_ends: np.ndarray) -> np.ndarray:
+    """(2, 2, S) segments as ``_RayCaster`` reads them, ``[[-start_y, end_y], [start_x,
+    -end_x]]`` per segment, world frame, metres.
+
+    A ray origin in the same form (``[[-y, y], [x, -x]]``) taken from it gives, per segment,
+    ``[[-A_y, B_y], [A_x, -B_x]]`` with ``A``, ``B`` the segment's ends relative to the origin:
+    row 0 holds the terms of the ray direction's x component in the wedge tests at ``A`` and at
+    ``B`` (see ``_RayCaster``), row 1 those of its y component, and each row's sum is that
+    component's term of ``1 / t``.
+    """
+    table = np.concatenate((seg_starts, seg_ends), axis=1).T[_TABLE_ROWS] * _TABLE_SIGNS
+    return table.reshape(2, 2, -1)
+
+
+def _rotate_rays(cos_sin: np.ndarray, ray_cos_sin: np.ndarray, ray_dirs: np.ndarray) -> None:
+    """Write world-frame unit ray directions into rows 0 (dx) and 1 (dy) of the (3, n, R)
+    ``ray_dirs``, by angle addition.
+
+    Args:
+        cos_sin: (2, n) cosine (row 0) and sine (row 1) of every robot's heading.
+        ray_cos_sin: (2, R) cosine and sine of every ray's angle in the robot frame.
+        ray_dirs: (3, n, R) output.
+    """
+    # products[i, j] = (cos h, sin h)[i] * (cos r, sin r)[j]
+    products = cos_sin[:, None, :, None] * ray_cos_sin[None, :, None, :]
+    np.subtract(products[0, 0], products[1, 1], out=ray_dirs[0])
+    np.add(products[1, 0], products[0, 1], out=ray_dirs[1])
+
+
+class _RayCaster:
+    """Casts R rays from each of n origins against S segments, as often as asked.
 
     With ``A``, ``B`` a segment's ends relative to the ray origin and ``σ = sign(cross(A, B))``,
     the ray with unit direction ``d`` hits the segment iff ``d`` lies in the wedge from ``A`` to
     ``B``: ``cross(σ A/|A|, d) >= 0`` and ``cross(d, σ B/|B|) >= 0``; it then hits at
-    ``t = cross(A, B) / cross(d, B - A)``. All three are linear in ``d``, so a block costs three
-    small matrix products. The wedge tests come scaled by ``_HIT_SCALE`` and offset by the
-    angular tolerance (through the constant third component of ``ray_dirs``), so taking the
-    minimum with ``1 / t`` drops misses below zero and leaves hits unchanged.
+    ``t = cross(A, B) / cross(d, B - A)``. All three are linear in ``d``, so all rays cost one
+    batch of small matrix products. The wedge tests come scaled by ``_HIT_SCALE`` and offset by
+    the angular tolerance (through the constant third component of ``ray_dirs``), so taking the
+    minimum with ``1 / t`` drops misses below zero and leaves hits unchanged. Pairs seen
+    edge-on (the segment on a line through the origin, or the origin at one of its ends) go to
+    an exact slow path.
+
+    The caster holds every buffer a cast works in, and the views of them it reads and writes,
+    so that a cast is a fixed sequence of numpy calls on whole arrays: at these sizes, making
+    and slicing arrays costs more than the arithmetic. Callers write ``table`` and rows 0-1 of
+    ``ray_dirs``, then call :meth:`cast`.
 
     Args:
-        ray_dirs: (c, r, 3) unit ray directions for c origins, third component 1.
-        start_side, end_side: (c, 3, S) scaled, offset wedge tests.
-        inverse_range: (c, 2, S) matrix of ``1 / t`` (zero for pairs to skip).
-
-    Returns:
-        (c, r) largest ``1 / t`` over the segments hit (<= 0 if none), 1/metres.
+        n, n_rays, n_segments: number of origins, rays per origin and segments.
+        max_range: the sensor's range, metres.
+        keep: (n, S) bool, the (origin, segment) pairs to cast against, or None for all.
     """
-    inverse = ray_dirs[..., :2] @ inverse_range  # (c, r, S)
-    np.minimum(inverse, ray_dirs @ start_side, out=inverse)
-    np.minimum(inverse, ray_dirs @ end_side, out=inverse)
-    return inverse.max(axis=-1)
+
+    def __init__(
+        self, n: int, n_rays: int, n_segments: int, max_range: float, keep: np.ndarray | None
+    ) -> None:
+        pairs = (n, n_segments)
+        self.max_range = max_range
+        self.keep = keep
+        self.count = n * n_segments if keep is None else int(np.count_nonzero(keep))
+        self.table = np.zeros((2, 2, n_segments))
+        """(2, 2, S) segments, world frame, metres (see ``_segment_table``)."""
+        self.ray_dirs = np.ones((3, n, n_rays))
+        """(3, n, R) world-frame unit ray directions: rows dx, dy and 1."""
+        self._empty = n == 0 or n_rays == 0 or n_segments == 0
+        if self._empty:
+            return
+        # Constants in the shape of the pairs: numpy's per-call cost is lower for whole arrays
+        # than for Python scalars. A pair not cast against is never seen (edge-on threshold).
+        self._sin_tol = (
+            np.full(pairs, _DEGENERATE_SIN)
+            if keep is None
+            else np.where(keep, _DEGENERATE_SIN, _NEVER_SEEN_SIN)
+        )
+        self._at_vertex = np.full(pairs, _AT_VERTEX_M)
+        self._at_vertex_ends = np.full((2, *pairs), _AT_VERTEX_M)
+        self._inf = np.full(pairs, np.inf)
+        self._ones = np.ones(pairs)
+        self._hit_scale = np.full(pairs, _HIT_SCALE)
+        self._min_inverse = np.full((n, n_rays), 1.0 / max_range)
+        # Work buffers (each its own array: numpy checks outputs that share memory with an
+        # input at some cost) and their views.
+        self._origin = np.empty((n, 4))
+        self._origin_table = self._origin.T.reshape(2, 2, n, 1)
+        self._table_by_pair = self.table.reshape(2, 2, 1, n_segments)
+        self._rel = np.empty((2, 2, *pairs))  # [[-Ay, By], [Ax, -Bx]] per pair
+        self._rel_rows = tuple(self._rel.reshape(4, *pairs))
+        self._squares = np.empty((2, 2, *pairs))
+        self._square_rows = tuple(self._squares)
+        self._lengths = np.empty((2, *pairs))  # |A|, |B|
+        self._length_rows = tuple(self._lengths)
+        self._clamped = np.empty((2, *pairs))
+        self._clamped_rows = tuple(self._clamped)
+        self._side_scale = np.empty((2, *pairs))  # σ H / |A|, σ H / |B|
+        self._side_scale_rows = tuple(self._side_scale)
+        self._subtended = np.empty(pairs)
+        self._product = np.empty(pairs)
+        self._magnitude = np.empty(pairs)
+        self._shorter = np.empty(pairs)
+        self._threshold = np.empty(pairs)
+        self._inverse_area = np.empty(pairs)
+        self._scale = np.empty(pairs)
+        self._seen = np.empty(pairs, dtype=bool)
+        self._off_vertex = np.empty(pairs, dtype=bool)
+        # Coefficients of dx, dy and 1 (axis 0) in 1 / t (zero for pairs to skip) and in the
+        # wedge tests at A and at B (axis 1).
+        self._coefficients = np.empty((3, 3, *pairs))
+        self._coefficients[2, 0] = 0.0
+        self._coefficients[2, 1:] = _WEDGE_OFFSET
+        self._x_inverse = self._coefficients[0, 0]
+        self._y_inverse = self._coefficients[1, 0]
+        self._wedges = self._coefficients[0:2, 1:3]
+        self._inverse = np.empty((n, n_rays))  # best 1 / t per ray, then the range
+        rays_per_block = min(n_rays, max(1, _MAX_PAIRS_PER_CHUNK // n_segments))
+        robots_per_block = max(1, _MAX_PAIRS_PER_CHUNK // (rays_per_block * n_segments))
+        self._blocks = [
+            self._block(slice(r0, r0 + robots_per_block), slice(k0, k0 + rays_per_block))
+            for r0 in range(0, n, robots_per_block)
+            for k0 in range(0, n_rays, rays_per_block)
+        ]
+
+    def _block(self, robots: slice, rays: slice) -> tuple[np.ndarray, ...]:
+        """Operands of one block of the ray tests (see ``_best_inverse_ranges``)."""
+        coefficients = self._coefficients[:, :, robots].transpose(1, 2, 3, 0)
+        ray_dirs = self.ray_dirs[:, robots, rays].transpose(1, 0, 2)
+        c, n_segments, r = coefficients.shape[1], coefficients.shape[2], ray_dirs.shape[2]
+        # tests[k, s, i, j]: test k of segment s for ray j of origin i.
+        tests = np.empty((3, n_segments, c, r))
+        return (
+            coefficients,
+            ray_dirs,
+            tests.transpose(0, 2, 1, 3),
+            *tests,
+            np.empty((n_segments, c, r)),
+            self._inverse[robots, rays],
+        )
+
+    def cast(self, origins: np.ndarray) -> np.ndarray:
+        """(n, R) ranges in [0, max_range], metres, from (n, 2) world-frame ``origins``,
+        metres, along ``ray_dirs`` against ``table``. The result is a buffer of the caster,
+        overwritten by the next cast."""
+        if self._empty:
+            return np.full(self.ray_dirs.shape[1:], self.max_range)
+        # Output arrays go as positional arguments where numpy allows: keywords cost more.
+        subtended, product, threshold, seen = (
+            self._subtended,
+            self._product,
+            self._threshold,
+            self._seen,
+        )
+        lengths, inverse_area, scale = self._lengths, self._inverse_area, self._scale
+        neg_ay, by, ax, neg_bx = self._rel_rows
+        len_a, len_b = self._length_rows
+        clamped_a, clamped_b = self._clamped_rows
+        scale_a, scale_b = self._side_scale_rows
+        np.matmul(origins, _ORIGIN_TABLE, self._origin)
+        np.subtract(self._table_by_pair, self._origin_table, self._rel)
+        np.multiply(self._rel, self._rel, self._squares)
+        np.add(*self._square_rows, lengths)
+        np.sqrt(lengths, lengths)
+        np.multiply(ax, by, subtended)
+        np.multiply(neg_ay, neg_bx, product)
+        np.subtract(subtended, product, subtended)  # cross(A, B)
+        # Seen unless edge-on; pairs not cast against are never seen.
+        np.multiply(len_a, self._sin_tol, threshold)
+        np.multiply(threshold, len_b, threshold)
+        np.greater(np.abs(subtended, self._magnitude), threshold, seen)
+        np.minimum(len_a, len_b, out=self._shorter)
+        np.greater(self._shorter, self._at_vertex, self._off_vertex)
+        np.logical_and(seen, self._off_vertex, seen)
+        np.divide(self._ones, np.where(seen, subtended, self._inf), inverse_area)
+        # σ H (any sign for pairs not seen: their 1 / t terms are zero, so they can never be
+        # the best hit whatever their wedge tests, finite, give).
+        np.copysign(self._hit_scale, subtended, scale)
+        np.maximum(lengths, self._at_vertex_ends, out=self._clamped)
+        np.divide(scale, clamped_a, scale_a)
+        np.divide(scale, clamped_b, scale_b)
+        # With d = (dx, dy, 1) and H = _HIT_SCALE:
+        #   1 / t = cross(d, B - A) / cross(A, B) = ((By - Ay) dx - (Bx - Ax) dy) / cross(A, B)
+        #   H (cross(σA/|A|, d) + tol) = (-H σ Ay/|A|,  H σ Ax/|A|, H tol) . d
+        #   H (cross(d, σB/|B|) + tol) = ( H σ By/|B|, -H σ Bx/|B|, H tol) . d
+        x_inverse, y_inverse = self._x_inverse, self._y_inverse
+        np.add(neg_ay, by, x_inverse)
+        np.multiply(x_inverse, inverse_area, x_inverse)
+        np.add(ax, neg_bx, y_inverse)
+        np.multiply(y_inverse, inverse_area, y_inverse)
+        np.multiply(self._rel, self._side_scale, self._wedges)
+        for block in self._blocks:
+            _best_inverse_ranges(*block)
+        inverse = self._inverse
+        if np.count_nonzero(seen) != self.count:
+            self._add_edge_on(inverse)
+        # Ranges beyond max_range (and misses, inverse <= 0) read max_range.
+        np.maximum(inverse, self._min_inverse, out=inverse)
+        return np.reciprocal(inverse, inverse)
+
+    def _add_edge_on(self, inverse: np.ndarray) -> None:
+        """Fold the exact ``1 / range`` of the pairs seen edge-on into ``inverse``."""
+        edge_on = ~self._seen if self.keep is None else self.keep & ~self._seen
+        robot_idx, seg_idx = np.nonzero(edge_on)
+        pair = self._rel[:, :, robot_idx, seg_idx].reshape(4, -1)  # -Ay, By, Ax, -Bx
+        edge_inverse = _edge_on_inverse_ranges(
+            np.stack([pair[2], -pair[0]], axis=-1),
+            np.stack([-pair[3], pair[1]], axis=-1),
+            self.ray_dirs[:2, robot_idx].transpose(1, 2, 0),
+        )
+        np.maximum.at(inverse, robot_idx, edge_inverse)
+
+
+def _best_inverse_ranges(
+    coefficients: np.ndarray,
+    ray_dirs: np.ndarray,
+    tests: np.ndarray,
+    inverse_tests: np.ndarray,
+    start_tests: np.ndarray,
+    end_tests: np.ndarray,
+    scratch: np.ndarray,
+    out: np.ndarray,
+) -> None:
+    """Write into ``out`` the ``1 / range`` of the nearest segment hit along each ray of a
+    block of c origins and r rays (<= 0 if none), 1/metres.
+
+    Args:
+        coefficients: (c, S, 3) per pair, the coefficients of ``(dx, dy, 1)`` in the three
+            tests (see ``_RayCaster``) stacked on a leading axis: (3, c, S, 3).
+        ray_dirs: (c, 3, r) unit ray directions, rows dx, dy and 1.
+        tests: (3, c, S, r) buffer for the three tests; ``inverse_tests``, ``start_tests`` and
+            ``end_tests`` are its (S, c, r) parts.
+        scratch: (S, c, r) buffer.
+        out: (c, r) output.
+    """
+    np.matmul(coefficients, ray_dirs, tests)
+    np.minimum(inverse_tests, start_tests, out=scratch)
+    np.minimum(scratch, end_tests, out=scratch)
+    np.maximum.reduce(scratch, 0, None, out)
 
 
 def _edge_on_inverse_ranges(
@@ -144,9 +366,9 @@ def _validated_segments(
     max_range: float,
     seg_owner: np.ndarray | None,
     exclude_owner: np.ndarray | None,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
-    """Check the segment and owner arguments; returns float segments and the (n, S) mask of
-    pairs a robot ignores (or None)."""
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """Check the segment and owner arguments; returns the segment table (see
+    ``_segment_table``) and the (n, S) mask of pairs a robot casts against (or None: all)."""
     seg_starts = np.asarray(seg_starts, dtype=float)
     seg_ends = np.asarray(seg_ends, dtype=float)
     if seg_starts.ndim != 2 or seg_starts.shape[1] != 2:
@@ -173,7 +395,7 @@ def _validated_segments(
                 f"seg_owner must be an integer array of shape ({n_segments},), got "
                 f"{seg_owner.dtype} {seg_owner.shape}"
             )
-    ignored = None
+    keep = None
     if exclude_owner is not None:
         exclude_owner = np.asarray(exclude_owner)
         if exclude_owner.shape != (n,) or not np.issubdtype(exclude_owner.dtype, np.integer):
@@ -181,97 +403,8 @@ def _validated_segments(
                 f"exclude_owner must be an integer array of shape ({n},), got "
                 f"{exclude_owner.dtype} {exclude_owner.shape}"
             )
-        ignored = exclude_owner[:, None] == seg_owner[None, :]
-    return seg_starts, seg_ends, ignored
-
-
-def _cast(
-    origins: np.ndarray,
-    ray_x: np.ndarray,
-    ray_y: np.ndarray,
-    seg_starts: np.ndarray,
-    seg_ends: np.ndarray,
-    max_range: float,
-    ignored: np.ndarray | None,
-) -> np.ndarray:
-    """``cast_rays`` on validated input, with (n, R) unit ray direction components."""
-    n, n_rays = ray_x.shape
-    n_segments = seg_starts.shape[0]
-    if n_segments == 0 or n == 0 or n_rays == 0:
-        return np.full((n, n_rays), float(max_range))
-
-    # Per (origin, segment) pair, all (n, S): ends A, B relative to the origin.
-    ox, oy = origins[:, 0:1], origins[:, 1:2]
-    ax = np.ascontiguousarray(seg_starts[:, 0]) - ox
-    ay = np.ascontiguousarray(seg_starts[:, 1]) - oy
-    bx = np.ascontiguousarray(seg_ends[:, 0]) - ox
-    by = np.ascontiguousarray(seg_ends[:, 1]) - oy
-    len_a = np.sqrt(ax * ax + ay * ay)
-    len_b = np.sqrt(bx * bx + by * by)
-    subtended = ax * by
-    subtended -= ay * bx  # cross(A, B)
-    # Pairs seen edge-on (the segment on a line through the origin, or the origin at one of
-    # its ends) go to an exact slow path.
-    seen = np.abs(subtended) > _DEGENERATE_SIN * len_a * len_b
-    seen &= np.minimum(len_a, len_b) > _AT_VERTEX_M
-    visible = seen if ignored is None else seen & ~ignored
-    inverse_area = np.divide(1.0, subtended, out=np.zeros_like(subtended), where=visible)
-    scale_a = np.sign(inverse_area)  # σ, zero for pairs to skip
-    scale_a *= _HIT_SCALE
-    scale_b = scale_a / np.maximum(len_b, _AT_VERTEX_M)
-    scale_a /= np.maximum(len_a, _AT_VERTEX_M)
-
-    # With d = (dx, dy, 1) and H = _HIT_SCALE:
-    #   H (cross(σA/|A|, d) + tol) = (-H σ Ay/|A|,  H σ Ax/|A|, H tol) . d
-    #   H (cross(d, σB/|B|) + tol) = ( H σ By/|B|, -H σ Bx/|B|, H tol) . d
-    #   1 / t = cross(d, B - A) / cross(A, B) = ((By - Ay) dx - (Bx - Ax) dy) / cross(A, B)
-    start_side = np.empty((n, 3, n_segments))
-    np.multiply(ay, scale_a, out=start_side[:, 0])
-    np.negative(start_side[:, 0], out=start_side[:, 0])
-    np.multiply(ax, scale_a, out=start_side[:, 1])
-    start_side[:, 2] = _HIT_SCALE * _ANGLE_TOL
-    end_side = np.empty((n, 3, n_segments))
-    np.multiply(by, scale_b, out=end_side[:, 0])
-    np.multiply(bx, scale_b, out=end_side[:, 1])
-    np.negative(end_side[:, 1], out=end_side[:, 1])
-    end_side[:, 2] = _HIT_SCALE * _ANGLE_TOL
-    inverse_range = np.empty((n, 2, n_segments))
-    np.multiply(by - ay, inverse_area, out=inverse_range[:, 0])
-    np.multiply(ax - bx, inverse_area, out=inverse_range[:, 1])
-    ray_dirs = np.empty((n, n_rays, 3))
-    ray_dirs[..., 0] = ray_x
-    ray_dirs[..., 1] = ray_y
-    ray_dirs[..., 2] = 1.0
-
-    rays_per_block = min(n_rays, max(1, _MAX_PAIRS_PER_CHUNK // n_segments))
-    robots_per_block = max(1, _MAX_PAIRS_PER_CHUNK // (rays_per_block * n_segments))
-    if robots_per_block >= n and rays_per_block == n_rays:
-        inverse = _best_inverse_ranges(ray_dirs, start_side, end_side, inverse_range)
-    else:
-        inverse = np.empty((n, n_rays))
-        for r0 in range(0, n, robots_per_block):
-            robots = slice(r0, r0 + robots_per_block)
-            for k0 in range(0, n_rays, rays_per_block):
-                rays = slice(k0, k0 + rays_per_block)
-                inverse[robots, rays] = _best_inverse_ranges(
-                    ray_dirs[robots, rays],
-                    start_side[robots],
-                    end_side[robots],
-                    inverse_range[robots],
-                )
-
-    edge_on = ~seen if ignored is None else ~seen & ~ignored
-    if edge_on.any():
-        robot_idx, seg_idx = np.nonzero(edge_on)
-        pair = (robot_idx, seg_idx)
-        edge_inverse = _edge_on_inverse_ranges(
-            np.stack([ax[pair], ay[pair]], axis=-1),
-            np.stack([bx[pair], by[pair]], axis=-1),
-            ray_dirs[robot_idx, :, :2],
-        )
-        np.maximum.at(inverse, robot_idx, edge_inverse)
-    # Ranges beyond max_range (and misses, inverse <= 0) read max_range.
-    return np.reciprocal(np.maximum(inverse, 1.0 / max_range, out=inverse), out=inverse)
+        keep = exclude_owner[:, None] != seg_owner[None, :]
+    return _segment_table(seg_starts, seg_ends), keep
 
 
 def cast_rays(
@@ -313,10 +446,12 @@ def cast_rays(
     if angles.ndim != 2 or angles.shape[0] != n:
         raise ValueError(f"angles must have shape ({n}, R), got {angles.shape}")
     _check_finite(origins=origins, angles=angles)
-    seg_starts, seg_ends, ignored = _validated_segments(
-        n, seg_starts, seg_ends, max_range, seg_owner, exclude_owner
-    )
-    return _cast(origins, np.cos(angles), np.sin(angles), seg_starts, seg_ends, max_range, ignored)
+    table, keep = _validated_segments(n, seg_starts, seg_ends, max_range, seg_owner, exclude_owner)
+    caster = _RayCaster(n, angles.shape[1], table.shape[2], float(max_range), keep)
+    caster.table[...] = table
+    caster.ray_dirs[0] = np.cos(angles)
+    caster.ray_dirs[1] = np.sin(angles)
+    return caster.cast(origins)
 
 
 @dataclass(frozen=True)
@@ -367,13 +502,12 @@ class Lidar:
         return np.linspace(self.angle_offset_rad - half, self.angle_offset_rad + half, self.n_rays)
 
     @cached_property
-    def _ray_cos_sin(self) -> tuple[np.ndarray, np.ndarray]:
-        """(1, n_rays) cosines and sines of ``ray_angles_rad`` (read-only)."""
-        angles = self.ray_angles_rad[None, :]
-        cos, sin = np.cos(angles), np.sin(angles)
-        cos.flags.writeable = False
-        sin.flags.writeable = False
-        return cos, sin
+    def _ray_cos_sin(self) -> np.ndarray:
+        """(2, n_rays) cosines (row 0) and sines (row 1) of ``ray_angles_rad`` (read-only)."""
+        angles = self.ray_angles_rad
+        cos_sin = np.stack([np.cos(angles), np.sin(angles)])
+        cos_sin.flags.writeable = False
+        return cos_sin
 
     def scan(
         self,
@@ -403,15 +537,20 @@ class Lidar:
         if headings.shape != (n,):
             raise ValueError(f"headings must have shape ({n},), got {headings.shape}")
         _check_finite(origins=origins, headings=headings)
-        seg_starts, seg_ends, ignored = _validated_segments(
+        table, keep = _validated_segments(
             n, seg_starts, seg_ends, self.max_range_m, seg_owner, exclude_owner
         )
-        # Rotate the robot-frame ray directions by each heading (angle addition).
-        cos_h, sin_h = np.cos(headings)[:, None], np.sin(headings)[:, None]
-        cos_r, sin_r = self._ray_cos_sin
-        ray_x = cos_h * cos_r - sin_h * sin_r
-        ray_y = sin_h * cos_r + cos_h * sin_r
-        return _cast(origins, ray_x, ray_y, seg_starts, seg_ends, self.max_range_m, ignored)
+        caster = _RayCaster(n, self.n_rays, table.shape[2], self.max_range_m, keep)
+        caster.table[...] = table
+        _rotate_rays(
+            np.stack([np.cos(headings), np.sin(headings)]), self._ray_cos_sin, caster.ray_dirs
+        )
+        return caster.cast(origins)
+
+
+_FEW_ROBOTS = 8
+"""Up to this many robots, neighbours are listed with plain Python floats (numpy's per-call
+cost dominates there); the arithmetic is the same either way."""
 
 
 def nearest_neighbours(
@@ -463,31 +602,92 @@ def nearest_neighbours(
         raise ValueError(f"k must be a non-negative int, got {k!r}")
     if not (max_distance > 0.0):
         raise ValueError(f"max_distance must be > 0 metres, got {max_distance}")
+    cos_sin = np.stack([np.cos(headings), np.sin(headings)])
+    slots = _neighbour_slots(positions, velocities, cos_sin, present, int(k), max_distance)
+    return (
+        np.ascontiguousarray(slots[..., 0:2]),
+        np.ascontiguousarray(slots[..., 2:4]),
+        slots[..., 4] != 0.0,
+    )
 
-    rel_pos = np.zeros((n, k, 2))
-    rel_vel = np.zeros((n, k, 2))
-    mask = np.zeros((n, k), dtype=bool)
+
+def _neighbour_slots(
+    positions: np.ndarray,
+    velocities: np.ndarray,
+    cos_sin: np.ndarray,
+    present: np.ndarray,
+    k: int,
+    max_distance: float,
+) -> np.ndarray:
+    """``nearest_neighbours`` on validated input, as one (n, k, 5) array: per slot the
+    relative position (2, robot frame, metres), relative velocity (2, robot frame, m/s) and 1.0
+    if filled (all zero if not). ``cos_sin`` is (2, n): cosine and sine of every heading."""
+    n = positions.shape[0]
     if n == 0 or k == 0:
-        return rel_pos, rel_vel, mask
-
+        return np.zeros((n, k, 5))
+    if n <= _FEW_ROBOTS:
+        return _few_neighbour_slots(positions, velocities, cos_sin, present, k, max_distance)
     offsets = positions[None, :, :] - positions[:, None, :]  # (n, n, 2): j relative to i
     distances = np.hypot(offsets[..., 0], offsets[..., 1])
     eligible = present[None, :] & ~np.eye(n, dtype=bool) & (distances <= max_distance)
     keyed = np.where(eligible, distances, np.inf)
     order = np.argsort(keyed, axis=1, kind="stable")[:, :k]  # (n, min(k, n))
-    slots = order.shape[1]
     rows = np.arange(n)[:, None]
     filled = np.isfinite(keyed[rows, order])
-
-    cos, sin = np.cos(headings)[:, None], np.sin(headings)[:, None]
+    cos, sin = cos_sin[0][:, None], cos_sin[1][:, None]
 
     def to_robot_frame(world: np.ndarray) -> np.ndarray:
         x, y = world[..., 0], world[..., 1]
         return np.stack([cos * x + sin * y, -sin * x + cos * y], axis=-1)
 
-    pos = to_robot_frame(offsets[rows, order])
-    vel = to_robot_frame(velocities[order] - velocities[:, None, :])
-    mask[:, :slots] = filled
-    rel_pos[:, :slots] = np.where(filled[..., None], pos, 0.0)
-    rel_vel[:, :slots] = np.where(filled[..., None], vel, 0.0)
-    return rel_pos, rel_vel, mask
+    slots = np.zeros((n, k, 5))
+    listed = slots[:, : order.shape[1]]
+    listed[..., 0:2] = np.where(filled[..., None], to_robot_frame(offsets[rows, order]), 0.0)
+    relative_velocities = velocities[order] - velocities[:, None, :]
+    listed[..., 2:4] = np.where(filled[..., None], to_robot_frame(relative_velocities), 0.0)
+    listed[..., 4] = filled
+    return slots
+
+
+def _few_neighbour_slots(
+    positions: np.ndarray,
+    velocities: np.ndarray,
+    cos_sin: np.ndarray,
+    present: np.ndarray,
+    k: int,
+    max_distance: float,
+) -> np.ndarray:
+    """``_neighbour_slots`` with Python floats (the same arithmetic, so the same result)."""
+    n = len(positions)
+    points, velocity_rows, is_present = positions.tolist(), velocities.tolist(), present.tolist()
+    pairs = [(i, j) for i in range(n) for j in range(i + 1, n)]
+    # Offsets of j from i; those of i from j are their negation, at the same distance.
+    offsets = [(points[j][0] - points[i][0], points[j][1] - points[i][1]) for i, j in pairs]
+    distances = np.hypot(*zip(*offsets, strict=True)).tolist() if pairs else []
+    candidates: list[list[tuple[float, int, float, float]]] = [[] for _ in range(n)]
+    for (i, j), (x, y), distance in zip(pairs, offsets, distances, strict=True):
+        if distance <= max_distance and distance != math.inf:
+            if is_present[j]:
+                candidates[i].append((distance, j, x, y))
+            if is_present[i]:
+                # Subtracted, not negated: a zero offset is +0.0 either way round.
+                (x_i, y_i), (x_j, y_j) = points[i], points[j]
+                candidates[j].append((distance, i, x_i - x_j, y_i - y_j))
+    values: list[float] = []
+    for listed, (vx_i, vy_i), cos, sin in zip(
+        candidates, velocity_rows, *cos_sin.tolist(), strict=True
+    ):
+        listed.sort()  # by distance, ties by index
+        for _, j, x, y in listed[:k]:
+            vx, vy = velocity_rows[j]
+            vx -= vx_i
+            vy -= vy_i
+            values += (
+                cos * x + sin * y,
+                -sin * x + cos * y,
+                cos * vx + sin * vy,
+                -sin * vx + cos * vy,
+                1.0,
+            )
+        values += [0.0] * (5 * (k - min(k, len(listed))))
+    return np.fromiter(values, float, count=len(values)).reshape(n, k, 5)

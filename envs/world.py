@@ -54,6 +54,13 @@ _set_velocity = pymunk.Body.velocity.fset
 """``Body.velocity``'s setter, called directly: the attribute route costs more than the work in
 the per-substep steering loop."""
 
+_set_angular_velocity = pymunk.Body.angular_velocity.fset
+_get_position = pymunk.Body.position.fget
+_get_angle = pymunk.Body.angle.fget
+_get_velocity = pymunk.Body.velocity.fget
+_get_angular_velocity = pymunk.Body.angular_velocity.fget
+"""``Body`` property accessors, called directly for the same reason."""
+
 
 @dataclass(frozen=True)
 class Contact:
@@ -142,8 +149,8 @@ class World:
         self.goals = np.array([r.goal for r in scenario.robots], dtype=float)
         self.max_speeds = np.array([r.max_speed for r in scenario.robots])
         self.max_turn_rates = np.array([r.max_turn_rate for r in scenario.robots])
-        self._commands = np.zeros((n, 2))
-        self._command_list = self._commands.tolist()
+        self._limit_lists = (self.max_speeds.tolist(), self.max_turn_rates.tolist())
+        self._command_list = np.zeros((n, 2)).tolist()
         self._contact_data: dict = {"touching": set(), "max_penetration": 0.0}
         self._previous_touching: set = set()
         self.space = self._build_space()
@@ -252,42 +259,45 @@ class World:
         not active are held still whatever their command.
         """
         commands = np.asarray(commands, dtype=float)
-        if commands.shape != self._commands.shape:
-            raise ValueError(
-                f"commands: expected shape {self._commands.shape}, got {commands.shape}"
-            )
+        shape = (len(self.robot_bodies), 2)
+        if commands.shape != shape:
+            raise ValueError(f"commands: expected shape {shape}, got {commands.shape}")
         if not np.isfinite(commands).all():
             raise ValueError(f"commands: must be finite, got {commands.tolist()}")
-        clipped = self.dynamics.clip(commands, self.max_speeds, self.max_turn_rates)
+        self.set_command_rows(commands.tolist())
+
+    def set_command_rows(self, commands: list[list[float]]) -> None:
+        """``set_commands`` for commands already checked: one finite ``[a, b]`` row of Python
+        floats per robot. The same result as ``set_commands`` for the same values."""
+        # Plain floats: for a handful of robots this beats any numpy round trip.
+        clipped = self.dynamics.clip_rows(commands, *self._limit_lists)
         if self._any_inactive:
-            clipped[~self.active] = 0.0
-        self._commands = clipped
-        self._command_list = clipped.tolist()
+            for i, active in enumerate(self.active.tolist()):
+                if not active:
+                    clipped[i] = [0.0, 0.0]
+        self._command_list = clipped
         if self.dynamics.steers_per_substep:
             # The turn rate holds for the whole control period; only the drive direction is
             # re-aimed at every substep (see ``_steer``).
-            for control, (_, turn_rate) in zip(
-                self.control_bodies, self._command_list, strict=True
-            ):
-                control.angular_velocity = turn_rate
+            for control, (_, turn_rate) in zip(self.control_bodies, clipped, strict=True):
+                _set_angular_velocity(control, turn_rate)
         else:
-            headings = np.array([body.angle for body in self.robot_bodies])
-            linear, angular = self.dynamics.control_velocities(clipped, headings)
+            headings = [_get_angle(body) for body in self.robot_bodies]
+            linear, angular = self.dynamics.control_velocity_rows(clipped, headings)
             for control, velocity, turn_rate in zip(
-                self.control_bodies, linear.tolist(), angular.tolist(), strict=True
+                self.control_bodies, linear, angular, strict=True
             ):
                 _set_velocity(control, velocity)
-                control.angular_velocity = turn_rate
+                _set_angular_velocity(control, turn_rate)
 
     def _steer(self, dt: float) -> None:
         """Aim every unicycle's drive along the heading it will have at the end of the substep,
         so that the velocity it reaches carries no sideways component at that instant."""
-        # Plain floats: for a handful of robots per substep this beats any numpy round trip.
         cos, sin = math.cos, math.sin
         for body, control, (speed, turn_rate) in zip(
             self.robot_bodies, self.control_bodies, self._command_list, strict=True
         ):
-            heading = body.angle + turn_rate * dt
+            heading = _get_angle(body) + turn_rate * dt
             _set_velocity(control, (speed * cos(heading), speed * sin(heading)))
 
     def _script_positions(self, first_substep: int, count: int) -> np.ndarray:
@@ -374,7 +384,6 @@ class World:
         self.active[robot] = False
         self._any_inactive = True
         self.arrived[robot] = arrived
-        self._commands[robot] = 0.0
         self._command_list[robot] = [0.0, 0.0]
         control = self.control_bodies[robot]
         control.velocity = (0.0, 0.0)
@@ -386,7 +395,12 @@ class World:
         """Positions (n, 2), headings (n,), velocities (n, 2), angular velocities (n,)."""
         values: list[float] = []
         for body in self.robot_bodies:
-            values += (*body.position, body.angle, *body.velocity, body.angular_velocity)
+            values += (
+                *_get_position(body),
+                _get_angle(body),
+                *_get_velocity(body),
+                _get_angular_velocity(body),
+            )
         flat = np.array(values).reshape(-1, 6)
         return flat[:, 0:2], flat[:, 2], flat[:, 3:5], flat[:, 5]
 
