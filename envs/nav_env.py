@@ -195,9 +195,8 @@ class NavParallelEnv(ParallelEnv):
     def _observe(
         self, positions: np.ndarray, headings: np.ndarray, velocities: np.ndarray
     ) -> np.ndarray:
-        moving_polygons, _ = self.world.moving_state()
         return self._observer.build(
-            positions, headings, velocities, self.world.goals, moving_polygons
+            positions, headings, velocities, self.world.goals, self.world.moving_polygons()
         )
 
     def _validate_actions(self, actions: ActionDict) -> list[list[float]]:

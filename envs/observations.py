@@ -225,7 +225,7 @@ class ObservationBuilder:
             vertices = np.concatenate([*moving_polygons, work.corners.reshape(-1, 2)])
         else:
             vertices = work.corners
-        np.take(vertices, layout.dynamic_source, out=layout.dynamic_values, mode="clip")
+        vertices.take(layout.dynamic_source, out=layout.dynamic_values, mode="clip")
         np.multiply(layout.dynamic_values, _TABLE_SIGNS, layout.dynamic)
         # Rotate the robot-frame rays by each heading (angle addition).
         np.multiply(work.heading_factors, work.ray_factors, work.ray_products)
@@ -256,7 +256,7 @@ class ObservationBuilder:
         work = self._work
         np.cos(headings, work.cos)
         np.sin(headings, work.sin)
-        np.copyto(work.cos_again, work.cos)
+        work.cos_again[...] = work.cos
         np.negative(work.sin, work.minus_sin)
         np.matmul(self._body_corners, work.to_world, work.corners)
         np.add(work.corners, positions[:, None, :], work.corners)
@@ -270,7 +270,7 @@ class ObservationBuilder:
             self.neighbour_range,
         )
         np.subtract(goals, positions, work.goal_offset)
-        np.copyto(work.velocity, velocities)
+        work.velocity[...] = velocities
         np.matmul(work.own, work.to_robot, work.own_robot)
         observation = np.concatenate(
             [work.own_flat, work.cos_sin, ranges, neighbours.reshape(n, -1)],

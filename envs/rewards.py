@@ -125,7 +125,10 @@ def reward_rows(
     # numpy multiplies an int weight by the arrival flags as integers: 0, never -0.0.
     arrival_zero = 0.0 * arrival if isinstance(weights.arrival, float) else 0.0
     w_robot, w_static, w_moving, w_wall = (
-        getattr(weights, f"collision_{kind}") for kind in CONTACT_KINDS
+        weights.collision_robot,
+        weights.collision_static,
+        weights.collision_moving,
+        weights.collision_wall,
     )
     time_term = weights.time_per_s * control_dt_s
     rows = []

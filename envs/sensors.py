@@ -660,28 +660,27 @@ def _few_neighbour_slots(
     """``_neighbour_slots`` with Python floats (the same arithmetic, so the same result)."""
     n = len(positions)
     points, velocity_rows, is_present = positions.tolist(), velocities.tolist(), present.tolist()
+    # Distances from i to j for i < j: that from j to i, of the negated offset, is the same.
     pairs = [(i, j) for i in range(n) for j in range(i + 1, n)]
-    # Offsets of j from i; those of i from j are their negation, at the same distance.
-    offsets = [(points[j][0] - points[i][0], points[j][1] - points[i][1]) for i, j in pairs]
-    distances = np.hypot(*zip(*offsets, strict=True)).tolist() if pairs else []
-    candidates: list[list[tuple[float, int, float, float]]] = [[] for _ in range(n)]
-    for (i, j), (x, y), distance in zip(pairs, offsets, distances, strict=True):
+    dx = [points[j][0] - points[i][0] for i, j in pairs]
+    dy = [points[j][1] - points[i][1] for i, j in pairs]
+    distances = np.hypot(dx, dy).tolist()
+    candidates: list[list[tuple[float, int]]] = [[] for _ in range(n)]
+    for (i, j), distance in zip(pairs, distances, strict=True):
         if distance <= max_distance and distance != math.inf:
             if is_present[j]:
-                candidates[i].append((distance, j, x, y))
+                candidates[i].append((distance, j))
             if is_present[i]:
-                # Subtracted, not negated: a zero offset is +0.0 either way round.
-                (x_i, y_i), (x_j, y_j) = points[i], points[j]
-                candidates[j].append((distance, i, x_i - x_j, y_i - y_j))
+                candidates[j].append((distance, i))
     values: list[float] = []
-    for listed, (vx_i, vy_i), cos, sin in zip(
-        candidates, velocity_rows, *cos_sin.tolist(), strict=True
-    ):
+    for i, (listed, cos, sin) in enumerate(zip(candidates, *cos_sin.tolist(), strict=True)):
         listed.sort()  # by distance, ties by index
-        for _, j, x, y in listed[:k]:
-            vx, vy = velocity_rows[j]
-            vx -= vx_i
-            vy -= vy_i
+        x_i, y_i = points[i]
+        vx_i, vy_i = velocity_rows[i]
+        for _, j in listed[:k]:
+            x_j, y_j = points[j]
+            vx_j, vy_j = velocity_rows[j]
+            x, y, vx, vy = x_j - x_i, y_j - y_i, vx_j - vx_i, vy_j - vy_i
             values += (
                 cos * x + sin * y,
                 -sin * x + cos * y,
@@ -689,5 +688,6 @@ def _few_neighbour_slots(
                 -sin * vx + cos * vy,
                 1.0,
             )
-        values += [0.0] * (5 * (k - min(k, len(listed))))
+        if len(listed) < k:
+            values += [0.0] * (5 * (k - len(listed)))
     return np.fromiter(values, float, count=len(values)).reshape(n, k, 5)

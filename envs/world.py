@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 import pymunk
 import pymunk.autogeometry
+from pymunk._chipmunk_cffi import lib as _cp
 
 from panelnav.envs.dynamics import Dynamics, make_dynamics
 from panelnav.envs.geometry import box, signed_area
@@ -50,16 +51,15 @@ COLLISION_SLOP_M = 0.001
 """Allowed penetration before pymunk pushes shapes apart, metres (pymunk's default is 0.1)."""
 
 
-_set_velocity = pymunk.Body.velocity.fset
-"""``Body.velocity``'s setter, called directly: the attribute route costs more than the work in
-the per-substep steering loop."""
-
-_set_angular_velocity = pymunk.Body.angular_velocity.fset
-_get_position = pymunk.Body.position.fget
-_get_angle = pymunk.Body.angle.fget
-_get_velocity = pymunk.Body.velocity.fget
-_get_angular_velocity = pymunk.Body.angular_velocity.fget
-"""``Body`` property accessors, called directly for the same reason."""
+# The per-step and per-substep loops call Chipmunk through pymunk's cffi binding: the same C
+# calls pymunk's ``Body`` properties and ``Space.step`` make, without their Python wrappers,
+# which cost more than the work at these sizes. ``Space.step`` adds only bookkeeping for
+# bodies added or removed during a step and for post-step callbacks, neither of which a world
+# uses.
+_get_position, _get_velocity = _cp.cpBodyGetPosition, _cp.cpBodyGetVelocity
+_get_angle, _get_angular_velocity = _cp.cpBodyGetAngle, _cp.cpBodyGetAngularVelocity
+_set_position, _set_velocity = _cp.cpBodySetPosition, _cp.cpBodySetVelocity
+_set_angular_velocity, _space_step = _cp.cpBodySetAngularVelocity, _cp.cpSpaceStep
 
 
 @dataclass(frozen=True)
@@ -150,6 +150,7 @@ class World:
         self.max_speeds = np.array([r.max_speed for r in scenario.robots])
         self.max_turn_rates = np.array([r.max_turn_rate for r in scenario.robots])
         self._limit_lists = (self.max_speeds.tolist(), self.max_turn_rates.tolist())
+        self._substeps = scenario.substeps
         self._command_list = np.zeros((n, 2)).tolist()
         self._contact_data: dict = {"touching": set(), "max_penetration": 0.0}
         self._previous_touching: set = set()
@@ -280,15 +281,16 @@ class World:
             # The turn rate holds for the whole control period; only the drive direction is
             # re-aimed at every substep (see ``_steer``).
             for control, (_, turn_rate) in zip(self.control_bodies, clipped, strict=True):
-                _set_angular_velocity(control, turn_rate)
+                _set_angular_velocity(control._body, turn_rate)
         else:
-            headings = [_get_angle(body) for body in self.robot_bodies]
+            headings = [_get_angle(body._body) for body in self.robot_bodies]
             linear, angular = self.dynamics.control_velocity_rows(clipped, headings)
             for control, velocity, turn_rate in zip(
                 self.control_bodies, linear, angular, strict=True
             ):
-                _set_velocity(control, velocity)
-                _set_angular_velocity(control, turn_rate)
+                handle = control._body
+                _set_velocity(handle, velocity)
+                _set_angular_velocity(handle, turn_rate)
 
     def _steer(self, dt: float) -> None:
         """Aim every unicycle's drive along the heading it will have at the end of the substep,
@@ -297,8 +299,8 @@ class World:
         for body, control, (speed, turn_rate) in zip(
             self.robot_bodies, self.control_bodies, self._command_list, strict=True
         ):
-            heading = _get_angle(body) + turn_rate * dt
-            _set_velocity(control, (speed * cos(heading), speed * sin(heading)))
+            heading = _get_angle(body._body) + turn_rate * dt
+            _set_velocity(control._body, (speed * cos(heading), speed * sin(heading)))
 
     def _script_positions(self, first_substep: int, count: int) -> np.ndarray:
         """(m, count, 2) moving-obstacle reference positions at substeps ``first_substep`` ..
@@ -315,14 +317,28 @@ class World:
         Returns the contacts that held at any substep of this period, each touching pair once.
         """
         dt = self.scenario.physics_dt
-        substeps = self.scenario.substeps
+        substeps = self._substeps
         data = self._contact_data
         data["touching"] = set()
-        space = self.space
+        space = self.space._space
         steer = self.dynamics.steers_per_substep
-        first = self.steps * self.scenario.substeps
+        first = self.steps * substeps
         movers = self.moving_bodies
-        if movers:
+        if steer and not movers:
+            # ``_steer`` inlined, its per-step terms computed once.
+            steering = [
+                (body._body, control._body, speed, turn_rate * dt)
+                for body, control, (speed, turn_rate) in zip(
+                    self.robot_bodies, self.control_bodies, self._command_list, strict=True
+                )
+            ]
+            cos, sin = math.cos, math.sin
+            for _ in range(substeps):
+                for body, control, speed, turn in steering:
+                    heading = _get_angle(body) + turn
+                    _set_velocity(control, (speed * cos(heading), speed * sin(heading)))
+                _space_step(space, dt)
+        elif movers:
             # Positions at the start, at the end of every substep, and one substep further (for
             # the velocity reported at the end of the step).
             path = self._script_positions(first, substeps + 2)
@@ -340,15 +356,13 @@ class World:
                 if steer:
                     self._steer(dt)
                 for body, velocity, _ in schedule[k]:
-                    body.velocity = velocity
-                space.step(dt)
+                    _set_velocity(body._body, velocity)
+                _space_step(space, dt)
                 for body, _, position in schedule[k]:
-                    body.position = position
+                    _set_position(body._body, position)
         else:
             for _ in range(substeps):
-                if steer:
-                    self._steer(dt)
-                space.step(dt)
+                _space_step(space, dt)
         self.steps += 1
         self.time_s = self.steps * self.scenario.control_dt
         if movers:
@@ -358,6 +372,9 @@ class World:
             )
         else:
             self._moving_now = self._no_movers
+        if not data["touching"] and not self._previous_touching:
+            self.new_contacts = []
+            return []
         touching = sorted(data["touching"])
         contacts = [Contact(robot=a, kind=CONTACT_KINDS[k], other=b) for a, k, b in touching]
         previous = self._previous_touching
@@ -395,14 +412,28 @@ class World:
         """Positions (n, 2), headings (n,), velocities (n, 2), angular velocities (n,)."""
         values: list[float] = []
         for body in self.robot_bodies:
+            handle = body._body
+            position, velocity = _get_position(handle), _get_velocity(handle)
             values += (
-                *_get_position(body),
-                _get_angle(body),
-                *_get_velocity(body),
-                _get_angular_velocity(body),
+                position.x,
+                position.y,
+                _get_angle(handle),
+                velocity.x,
+                velocity.y,
+                _get_angular_velocity(handle),
             )
         flat = np.array(values).reshape(-1, 6)
         return flat[:, 0:2], flat[:, 2], flat[:, 3:5], flat[:, 5]
+
+    def moving_polygons(self) -> tuple[np.ndarray, ...]:
+        """Moving obstacles' current polygons (each (k, 2)), world frame: those of
+        :meth:`moving_state`."""
+        if not self._moving_shapes:
+            return ()
+        positions = self._moving_now[0].tolist()
+        return tuple(
+            shape + position for shape, position in zip(self._moving_shapes, positions, strict=True)
+        )
 
     def moving_state(self) -> tuple[tuple[np.ndarray, ...], np.ndarray]:
         """Moving obstacles' current polygons (each (k, 2)) and velocities (m, 2), world frame.
@@ -410,11 +441,7 @@ class World:
         The polygons are where the physics has them (their script at the current physics time);
         a velocity is the script's mean velocity over the next physics substep.
         """
-        positions, velocities = self._moving_now
-        polygons = tuple(
-            shape + position for shape, position in zip(self._moving_shapes, positions, strict=True)
-        )
-        return polygons, velocities.copy()
+        return self.moving_polygons(), self._moving_now[1].copy()
 
     def snapshot(self) -> WorldSnapshot:
         """A read-only copy of the whole world state (see :class:`WorldSnapshot`)."""
