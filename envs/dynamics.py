@@ -96,12 +96,16 @@ class Unicycle:
         self, commands: list[list[float]], max_speeds: list[float], max_turn_rates: list[float]
     ) -> list[list[float]]:
         """``clip`` on Python floats, row by row (the same arithmetic, so the same result)."""
-        return [
-            [min(max(v, -max_speed), max_speed), min(max(omega, -max_turn), max_turn)]
-            for (v, omega), max_speed, max_turn in zip(
-                commands, max_speeds, max_turn_rates, strict=True
-            )
-        ]
+        clipped = []
+        for (v, omega), max_speed, max_turn in zip(
+            commands, max_speeds, max_turn_rates, strict=True
+        ):
+            if not -max_speed <= v <= max_speed:
+                v = max_speed if v > max_speed else -max_speed
+            if not -max_turn <= omega <= max_turn:
+                omega = max_turn if omega > max_turn else -max_turn
+            clipped.append([v, omega])
+        return clipped
 
     def control_velocities(
         self, commands: np.ndarray, headings: np.ndarray

@@ -39,6 +39,9 @@ from panelnav.envs.world import World
 
 ActionDict = dict[str, np.ndarray]
 
+_PLAIN_FLOATS = frozenset(np.dtype(t) for t in (np.float16, np.float32, np.float64))
+"""Action dtypes whose elements are exactly Python floats."""
+
 
 class NavParallelEnv(ParallelEnv):
     """Robots drive to goals among static and moving obstacles (see the module docstring).
@@ -237,19 +240,22 @@ class NavParallelEnv(ParallelEnv):
         array of shape (2,), computed with Python floats (the same arithmetic); None on any
         doubt, for the full checks to name the culprit."""
         commands = [[0.0, 0.0] for _ in self.possible_agents]
-        index, bounds = self._index, self._bound_rows
+        index, bounds, isfinite = self._index, self._bound_rows, math.isfinite
         for agent in self.agents:
             action = actions[agent]
-            if type(action) is not np.ndarray or action.shape != (2,):
+            if type(action) is not np.ndarray or action.dtype not in _PLAIN_FLOATS:
                 return None
-            if action.dtype.char not in "efd":
+            if action.shape != (2,):
                 return None
             x, y = action.tolist()
-            if not (math.isfinite(x) and math.isfinite(y)):
+            if not (isfinite(x) and isfinite(y)):
                 return None
             i = index[agent]
             x_bound, y_bound = bounds[i]
-            commands[i] = [min(max(x, -1.0), 1.0) * x_bound, min(max(y, -1.0), 1.0) * y_bound]
+            # Clipped to [-1, 1] as np.clip does (a comparison chain is cheaper than min/max).
+            x = x if -1.0 <= x <= 1.0 else (1.0 if x > 1.0 else -1.0)
+            y = y if -1.0 <= y <= 1.0 else (1.0 if y > 1.0 else -1.0)
+            commands[i] = [x * x_bound, y * y_bound]
         return commands
 
     def _contact_lists(
@@ -314,9 +320,10 @@ class NavParallelEnv(ParallelEnv):
                 done or (active and any(flags))
                 for done, active, flags in zip(arrived_now, active_before, in_contact, strict=True)
             ]
-        for i, done in enumerate(terminated):
-            if done:
-                world.deactivate(i, arrived=arrived_now[i])
+        if any(terminated):
+            for i, done in enumerate(terminated):
+                if done:
+                    world.deactivate(i, arrived=arrived_now[i])
         truncate = world.time_s >= self.time_limit_s - 1e-9
         observations_all = self._observe(positions, headings, velocities)
         self._trace.append(positions)
@@ -324,14 +331,17 @@ class NavParallelEnv(ParallelEnv):
         arrived_list = world.arrived.tolist()
         time_s = world.time_s
         observations, rewards, terminations, truncations, infos = {}, {}, {}, {}, {}
+        index = self._index
         for agent in self.agents:
-            i = self._index[agent]
+            i = index[agent]
+            agent_terms = terms[i]
+            done = terminated[i]
             observations[agent] = observations_all[i]
-            rewards[agent] = sum(terms[i])
-            terminations[agent] = terminated[i]
-            truncations[agent] = truncate and not terminated[i]
+            rewards[agent] = sum(agent_terms)
+            terminations[agent] = done
+            truncations[agent] = truncate and not done
             infos[agent] = {
-                "reward_terms": dict(zip(TERMS, terms[i], strict=True)),
+                "reward_terms": dict(zip(TERMS, agent_terms, strict=True)),
                 "contacts": touched[i],
                 "new_contacts": began[i],
                 "distance_to_goal": distances[i],

@@ -69,8 +69,8 @@ class _Workspace:
         rotation = self.to_robot.reshape(n, 4)
         self.cos, self.minus_sin, self.sin, self.cos_again = rotation.T
         self.cos_sin = rotation[:, 0::2]  # (n, 2)
-        self.cos_sin_by_robot = self.cos_sin.T  # (2, n)
-        self.heading_factors = self.cos_sin_by_robot[:, None, :, None]
+        self.cos_sin_rows = self.cos_sin.T  # (2, n)
+        self.heading_factors = self.cos_sin_rows[:, None, :, None]
         self.ray_factors = lidar._ray_cos_sin[None, :, None, :]
         self.ray_products = np.empty((2, 2, n, lidar.n_rays))
         self.corners = np.empty((n, 4, 2))
@@ -220,10 +220,11 @@ class ObservationBuilder:
         and the other robots' bodies (the workspace's corners), from the workspace's
         headings. The result is a buffer, overwritten by the next build."""
         work = self._work
-        layout = self._segment_layout(tuple(len(p) for p in moving_polygons))
         if moving_polygons:
+            layout = self._segment_layout(tuple(len(p) for p in moving_polygons))
             vertices = np.concatenate([*moving_polygons, work.corners.reshape(-1, 2)])
         else:
+            layout = self._segment_layouts.get(()) or self._segment_layout(())
             vertices = work.corners
         vertices.take(layout.dynamic_source, out=layout.dynamic_values, mode="clip")
         np.multiply(layout.dynamic_values, _TABLE_SIGNS, layout.dynamic)
@@ -250,7 +251,7 @@ class ObservationBuilder:
             velocities: (n, 2) robot velocities, world frame, m/s.
             goals: (n, 2) goal positions, world frame, metres.
             moving_polygons: every moving obstacle's current (k, 2) polygon, world frame,
-                metres, with the same vertex counts at every call of an episode.
+                metres.
         """
         n = len(positions)
         work = self._work
@@ -264,7 +265,7 @@ class ObservationBuilder:
         neighbours = _neighbour_slots(
             positions,
             velocities,
-            work.cos_sin_by_robot,
+            work.cos_sin_rows,
             self._neighbour_present,
             self.n_neighbours,
             self.neighbour_range,
@@ -278,6 +279,8 @@ class ObservationBuilder:
             dtype=np.float32,
         )
         # Rounding to float32 before clipping to float32 bounds gives the same result as after.
-        # (No entry can be a zero of the other sign than a zero bound, so this is ``np.clip``.)
+        # The maximum then the minimum is ``np.clip`` here: they differ only for a zero of the
+        # other sign than a zero bound, and the only zero bounds (range, presence flag) never
+        # meet a -0.0.
         np.maximum(observation, self.low, out=observation)
         return np.minimum(observation, self.high, out=observation)

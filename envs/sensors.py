@@ -10,13 +10,14 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from functools import cached_property
+from functools import cache, cached_property
 
 import numpy as np
 
 _MAX_PAIRS_PER_CHUNK = 20000
-"""Ray-segment pairs evaluated at once. Small blocks keep every temporary (64 kB) in cache and
-in the allocator's pool; one big block is several times slower per pair."""
+"""Ray-segment pairs tested at once (a block's buffers take 32 bytes per pair). Ten robots with
+32 rays in a walled room fit in one block; bigger problems are cast in blocks, so that the
+buffers stay within the caches."""
 
 _ANGLE_TOL = 1e-9
 """Angular slack, radians: a ray this close to a segment's end still hits it, so a ray through
@@ -30,7 +31,7 @@ _NEVER_SEEN_SIN = 2.0
 
 _HIT_SCALE = 1e6 / _ANGLE_TOL
 """Scale of the wedge tests, 1/metres: large enough that a hit's own range wins the minimum
-in ``_best_inverse_ranges`` for any range above a micrometre."""
+of the tests (see ``_RayCaster``) for any range above a micrometre."""
 
 _AT_VERTEX_M = 1e-12
 """An origin this close to a segment end is on the segment, metres (range 0)."""
@@ -72,7 +73,7 @@ def segments_from_polygons(
 
 
 _WEDGE_OFFSET = _HIT_SCALE * _ANGLE_TOL
-"""Constant term of the scaled wedge tests (see ``_best_inverse_ranges``)."""
+"""Constant term of the scaled wedge tests (see ``_RayCaster``)."""
 
 _TABLE_ROWS = np.array([1, 3, 0, 2])
 _TABLE_SIGNS = np.array([[-1.0], [1.0], [1.0], [-1.0]])
@@ -128,7 +129,8 @@ class _RayCaster:
     The caster holds every buffer a cast works in, and the views of them it reads and writes,
     so that a cast is a fixed sequence of numpy calls on whole arrays: at these sizes, making
     and slicing arrays costs more than the arithmetic. Callers write ``table`` and rows 0-1 of
-    ``ray_dirs``, then call :meth:`cast`.
+    ``ray_dirs``, then call :meth:`cast`. A copy (``copy``, ``pickle``) is rebuilt with its own
+    buffers.
 
     Args:
         n, n_rays, n_segments: number of origins, rays per origin and segments.
@@ -140,6 +142,7 @@ class _RayCaster:
         self, n: int, n_rays: int, n_segments: int, max_range: float, keep: np.ndarray | None
     ) -> None:
         pairs = (n, n_segments)
+        self._args = (n, n_rays, n_segments, max_range, keep)
         self.max_range = max_range
         self.keep = keep
         self.count = n * n_segments if keep is None else int(np.count_nonzero(keep))
@@ -162,7 +165,6 @@ class _RayCaster:
         self._inf = np.full(pairs, np.inf)
         self._ones = np.ones(pairs)
         self._hit_scale = np.full(pairs, _HIT_SCALE)
-        self._min_inverse = np.full((n, n_rays), 1.0 / max_range)
         # Work buffers (each its own array: numpy checks outputs that share memory with an
         # input at some cost) and their views.
         self._origin = np.empty((n, 4))
@@ -204,6 +206,10 @@ class _RayCaster:
             for k0 in range(0, n_rays, rays_per_block)
         ]
 
+    def __reduce__(self) -> tuple:
+        # Views do not survive pickling: rebuild the buffers, then restore the inputs.
+        return (_restored_caster, (self._args, self.table, self.ray_dirs))
+
     def _block(self, robots: slice, rays: slice) -> tuple[np.ndarray, ...]:
         """Operands of one block of the ray tests (see ``_best_inverse_ranges``)."""
         coefficients = self._coefficients[:, :, robots].transpose(1, 2, 3, 0)
@@ -211,12 +217,17 @@ class _RayCaster:
         c, n_segments, r = coefficients.shape[1], coefficients.shape[2], ray_dirs.shape[2]
         # tests[k, s, i, j]: test k of segment s for ray j of origin i.
         tests = np.empty((3, n_segments, c, r))
+        # Per segment, 1 / t where hit; then a last row at 1 / max_range, the floor of the
+        # result (ranges beyond max_range, and misses, read max_range).
+        candidates = np.empty((n_segments + 1, c, r))
+        candidates[-1] = 1.0 / self.max_range
         return (
             coefficients,
             ray_dirs,
             tests.transpose(0, 2, 1, 3),
             *tests,
-            np.empty((n_segments, c, r)),
+            candidates[:-1],
+            candidates,
             self._inverse[robots, rays],
         )
 
@@ -275,8 +286,6 @@ class _RayCaster:
         inverse = self._inverse
         if np.count_nonzero(seen) != self.count:
             self._add_edge_on(inverse)
-        # Ranges beyond max_range (and misses, inverse <= 0) read max_range.
-        np.maximum(inverse, self._min_inverse, out=inverse)
         return np.reciprocal(inverse, inverse)
 
     def _add_edge_on(self, inverse: np.ndarray) -> None:
@@ -292,6 +301,14 @@ class _RayCaster:
         np.maximum.at(inverse, robot_idx, edge_inverse)
 
 
+def _restored_caster(args: tuple, table: np.ndarray, ray_dirs: np.ndarray) -> _RayCaster:
+    """A ``_RayCaster`` built with ``args``, holding ``table`` and ``ray_dirs``."""
+    caster = _RayCaster(*args)
+    caster.table[...] = table
+    caster.ray_dirs[...] = ray_dirs
+    return caster
+
+
 def _best_inverse_ranges(
     coefficients: np.ndarray,
     ray_dirs: np.ndarray,
@@ -299,11 +316,12 @@ def _best_inverse_ranges(
     inverse_tests: np.ndarray,
     start_tests: np.ndarray,
     end_tests: np.ndarray,
-    scratch: np.ndarray,
+    hits: np.ndarray,
+    candidates: np.ndarray,
     out: np.ndarray,
 ) -> None:
     """Write into ``out`` the ``1 / range`` of the nearest segment hit along each ray of a
-    block of c origins and r rays (<= 0 if none), 1/metres.
+    block of c origins and r rays, at least ``1 / max_range``, 1/metres.
 
     Args:
         coefficients: (c, S, 3) per pair, the coefficients of ``(dx, dy, 1)`` in the three
@@ -311,13 +329,14 @@ def _best_inverse_ranges(
         ray_dirs: (c, 3, r) unit ray directions, rows dx, dy and 1.
         tests: (3, c, S, r) buffer for the three tests; ``inverse_tests``, ``start_tests`` and
             ``end_tests`` are its (S, c, r) parts.
-        scratch: (S, c, r) buffer.
+        hits: (S, c, r) the first rows of ``candidates``.
+        candidates: (S + 1, c, r) buffer whose last row is ``1 / max_range``.
         out: (c, r) output.
     """
     np.matmul(coefficients, ray_dirs, tests)
-    np.minimum(inverse_tests, start_tests, out=scratch)
-    np.minimum(scratch, end_tests, out=scratch)
-    np.maximum.reduce(scratch, 0, None, out)
+    np.minimum(inverse_tests, start_tests, out=hits)
+    np.minimum(hits, end_tests, out=hits)
+    np.maximum.reduce(candidates, 0, None, out)
 
 
 def _edge_on_inverse_ranges(
@@ -548,7 +567,7 @@ class Lidar:
         return caster.cast(origins)
 
 
-_FEW_ROBOTS = 8
+_FEW_ROBOTS = 10
 """Up to this many robots, neighbours are listed with plain Python floats (numpy's per-call
 cost dominates there); the arithmetic is the same either way."""
 
@@ -649,6 +668,12 @@ def _neighbour_slots(
     return slots
 
 
+@cache
+def _index_pairs(n: int) -> tuple[tuple[int, int], ...]:
+    """Every ``(i, j)`` with ``0 <= i < j < n``, in order."""
+    return tuple((i, j) for i in range(n) for j in range(i + 1, n))
+
+
 def _few_neighbour_slots(
     positions: np.ndarray,
     velocities: np.ndarray,
@@ -661,7 +686,7 @@ def _few_neighbour_slots(
     n = len(positions)
     points, velocity_rows, is_present = positions.tolist(), velocities.tolist(), present.tolist()
     # Distances from i to j for i < j: that from j to i, of the negated offset, is the same.
-    pairs = [(i, j) for i in range(n) for j in range(i + 1, n)]
+    pairs = _index_pairs(n)
     dx = [points[j][0] - points[i][0] for i, j in pairs]
     dy = [points[j][1] - points[i][1] for i, j in pairs]
     distances = np.hypot(dx, dy).tolist()

@@ -244,7 +244,7 @@ class World:
     def _add_shape(
         space: pymunk.Space, body: pymunk.Body, polygon: np.ndarray, kind: int, index: int
     ) -> None:
-        shape = pymunk.Poly(body, [tuple(p) for p in polygon], radius=0.0)
+        shape = pymunk.Poly(body, [tuple(p) for p in polygon.tolist()], radius=0.0)
         shape.collision_type = kind
         shape.friction = 0.2
         shape.elasticity = 0.0

@@ -16,7 +16,9 @@ from pettingzoo.test import api_test, parallel_api_test, parallel_seed_test
 
 from panelnav.envs import Arena, RobotSpec, Scenario, list_scenarios, nav_v0
 from panelnav.envs.nav_env import NavParallelEnv
-from panelnav.envs.rewards import TERMS, RewardWeights
+from panelnav.envs.rewards import CONTACT_KINDS, TERMS, RewardWeights, reward_matrix, reward_rows
+from panelnav.envs.sensors import nearest_neighbours, segments_from_polygons
+from panelnav.envs.snapshot import rectangle_corners
 
 DYNAMICS = ["holonomic", "unicycle"]
 
@@ -432,6 +434,49 @@ def test_lidar_sees_robots_and_obstacles_but_not_itself() -> None:
     np.testing.assert_allclose(second, [2.0, 1.0, 0.9, 1.0], rtol=1e-6)
 
 
+@pytest.mark.parametrize("dynamics", DYNAMICS)
+def test_observations_agree_with_the_public_sensor_functions(dynamics: str) -> None:
+    # The env computes lidar and neighbours with the sensors' internal kernels; the public
+    # functions on the same world state give the same values.
+    env = nav_v0.parallel_env(
+        scenario="random_clutter",
+        scenario_params={"n_robots": 4, "n_moving": 2, "seed": 1},
+        dynamics=dynamics,
+        n_neighbours=5,
+        neighbour_range=2.0,
+    )
+    observations, _ = env.reset(seed=3)
+    n, k, s = len(env.possible_agents), 5, _slices(env)
+    space = env.observation_space("robot_0")
+    rng = np.random.default_rng(0)
+    for _ in range(25):
+        world = env.world
+        positions, headings, velocities, _ = world.robot_state()
+        moving, _ = world.moving_state()
+        bodies = list(rectangle_corners(positions, headings, world.sizes))
+        polygons = [*world.static_polygons, *world.wall_polygons, *moving, *bodies]
+        owners = [-1] * (len(polygons) - n) + list(range(n))
+        owner = np.repeat(owners, [len(p) for p in polygons])
+        ranges = env.lidar.scan(
+            positions, headings, *segments_from_polygons(polygons), owner, np.arange(n)
+        )
+        neighbours = nearest_neighbours(
+            positions, velocities, headings, np.ones(n, dtype=bool), k, 2.0
+        )
+        slots = np.concatenate([*neighbours[:2], neighbours[2][..., None]], axis=-1)
+        slots = slots.reshape(n, 5 * k).astype(np.float32)
+        for i, agent in enumerate(env.possible_agents):
+            if agent not in observations:
+                continue
+            observation = observations[agent]
+            np.testing.assert_allclose(observation[s["lidar"]], ranges[i], rtol=1e-6, atol=1e-6)
+            expected = np.clip(slots[i], space.low[s["neighbours"]], space.high[s["neighbours"]])
+            assert observation[s["neighbours"]].tobytes() == expected.tobytes()
+        if not env.agents:
+            break
+        observations, *_ = env.step({a: rng.uniform(-1, 1, 2) for a in env.agents})
+
+
 def test_the_observation_layout() -> None:
     robots = (
         RobotSpec(start=(-1.0, 0.0), goal=(1.0, 0.5), max_speed=0.2),
@@ -521,6 +566,37 @@ def test_reward_terms_sum_to_the_reward_and_behave() -> None:
             assert terms["arrival"] in (0.0, 7.0)
             assert (terms["arrival"] == 7.0) == terminations[agent]
     assert arrivals == 1, "robot_0 arrives once and earns the bonus exactly once"
+
+
+@pytest.mark.parametrize(
+    "weights",
+    [
+        RewardWeights(),
+        RewardWeights(arrival=-5, collision_robot=-1, collision_static=2, collision_wall=-3),
+        RewardWeights(progress=-0.5, arrival=-5.0, collision_moving=-1.5, time_per_s=0.0),
+        RewardWeights(progress=2, arrival=0, time_per_s=-1),
+    ],
+)
+def test_reward_rows_equal_the_reward_matrix(weights: RewardWeights) -> None:
+    # The env's plain-float reward terms are the documented array ones, bit for bit (signed
+    # zeros and integer weights included).
+    rng = np.random.default_rng(6)
+    for n in (1, 3, 10):
+        before = rng.uniform(0.0, 5.0, n)
+        after = np.where(rng.uniform(size=n) < 0.3, before, before - rng.uniform(-0.1, 0.1, n))
+        arrived, active = rng.uniform(size=n) < 0.3, rng.uniform(size=n) < 0.7
+        in_contact = rng.uniform(size=(len(CONTACT_KINDS), n)) < 0.3
+        matrix = reward_matrix(weights, before, after, arrived, in_contact, active, 0.1)
+        rows = reward_rows(
+            weights,
+            before.tolist(),
+            after.tolist(),
+            arrived.tolist(),
+            [tuple(flags) for flags in in_contact.T.tolist()],
+            active.tolist(),
+            0.1,
+        )
+        _assert_identical(rows, [tuple(column) for column in matrix.T.tolist()])
 
 
 def test_pushing_into_a_wall_costs_the_wall_penalty() -> None:

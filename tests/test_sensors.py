@@ -10,6 +10,7 @@ import pytest
 from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
+from panelnav.envs import sensors
 from panelnav.envs.sensors import Lidar, cast_rays, nearest_neighbours, segments_from_polygons
 
 
@@ -597,3 +598,36 @@ def test_neighbours_reject_bad_input(kwargs: dict, match: str) -> None:
     args.update(kwargs)
     with pytest.raises(ValueError, match=match):
         nearest_neighbours(**args)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_neighbours_with_python_floats_match_the_array_version(
+    seed: int, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # Few robots are listed with Python floats, many with arrays: bit for bit the same, ties
+    # (grid positions, a symmetric circle) and zero offsets included.
+    rng = np.random.default_rng(seed)
+    layouts = [
+        rng.integers(-2, 3, (7, 2)).astype(float),
+        rng.uniform(-4, 4, (7, 2)),
+        2.0
+        * np.column_stack(
+            [np.cos(np.arange(7) * 2 * np.pi / 7), np.sin(np.arange(7) * 2 * np.pi / 7)]
+        ),
+    ]
+    for positions in layouts:
+        n = len(positions)
+        args = (
+            positions,
+            rng.uniform(-1, 1, (n, 2)),
+            rng.uniform(-7, 7, n),
+            rng.uniform(size=n) < 0.8,
+        )
+        for k, max_distance in [(3, math.inf), (8, 2.0), (1, 3.0), (0, 1.0)]:
+            monkeypatch.setattr(sensors, "_FEW_ROBOTS", n)
+            few = nearest_neighbours(*args, k=k, max_distance=max_distance)
+            monkeypatch.setattr(sensors, "_FEW_ROBOTS", 0)
+            many = nearest_neighbours(*args, k=k, max_distance=max_distance)
+            for a, b in zip(few, many, strict=True):
+                assert a.dtype == b.dtype and a.shape == b.shape
+                assert a.tobytes() == b.tobytes()

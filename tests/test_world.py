@@ -16,6 +16,7 @@ from panelnav.envs import (
     Scenario,
     load_scenario,
 )
+from panelnav.envs.dynamics import make_dynamics
 from panelnav.envs.snapshot import rectangle_corners
 from panelnav.envs.world import Contact, World, convex_parts
 
@@ -497,6 +498,44 @@ def test_two_worlds_with_one_command_sequence_are_bit_identical(dynamics: str) -
         assert first.step() == second.step()
         assert first.new_contacts == second.new_contacts
         assert _state(first) == _state(second)
+
+
+@pytest.mark.parametrize("dynamics", ["holonomic", "unicycle"])
+def test_command_rows_drive_exactly_as_command_arrays(dynamics: str) -> None:
+    # ``set_command_rows`` (plain floats, for the env) and ``set_commands`` (arrays, checked)
+    # clip the same way and move the world the same way, bit for bit.
+    scenario = load_scenario("random_clutter", n_robots=5, n_moving=2, seed=3)
+    first, second = World(scenario, dynamics), World(scenario, dynamics)
+    rng = np.random.default_rng(4)
+    for step in range(150):
+        commands, _ = _random_commands(first, rng)
+        commands = commands * rng.uniform(0.0, 2.5, (len(commands), 1))  # some beyond limits
+        if step == 90:
+            first.deactivate(1, arrived=True)
+            second.deactivate(1, arrived=True)
+        first.set_commands(commands)
+        second.set_command_rows(commands.tolist())
+        assert first.step() == second.step()
+        assert _state(first) == _state(second)
+
+
+@pytest.mark.parametrize("dynamics", ["holonomic", "unicycle"])
+def test_dynamics_row_versions_match_the_array_versions(dynamics: str) -> None:
+    model = make_dynamics(dynamics)
+    rng = np.random.default_rng(5)
+    max_speeds, max_turn_rates = rng.uniform(0.1, 1.0, 40), rng.uniform(0.5, 3.0, 40)
+    commands = rng.uniform(-3.0, 3.0, (40, 2))
+    commands[::5] = 0.0
+    commands[1::5] = -0.0
+    commands[2::5] = np.column_stack([max_speeds[2::5], -max_turn_rates[2::5]])  # at the limits
+    clipped = model.clip(commands, max_speeds, max_turn_rates)
+    rows = model.clip_rows(commands.tolist(), max_speeds.tolist(), max_turn_rates.tolist())
+    assert np.array(rows).tobytes() == clipped.tobytes()
+    headings = rng.uniform(-7.0, 7.0, 40)
+    linear, angular = model.control_velocities(clipped, headings)
+    linear_rows, angular_rows = model.control_velocity_rows(rows, headings.tolist())
+    assert np.array(linear_rows).tobytes() == linear.tobytes()
+    assert np.array(angular_rows).tobytes() == angular.tobytes()
 
 
 def test_the_snapshot_is_a_read_only_copy() -> None:
