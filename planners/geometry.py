@@ -534,6 +534,15 @@ def points_in_any_polygon(points: object, polygons: Sequence[object]) -> np.ndar
     return inside
 
 
+def vertex_means(polygons: Sequence[np.ndarray]) -> np.ndarray:
+    """(B, 2) mean vertex of each polygon, metres."""
+    if not len(polygons):
+        return np.zeros((0, 2))
+    counts = np.array([len(p) for p in polygons])
+    sums = np.add.reduceat(np.concatenate(polygons), np.cumsum(counts) - counts, axis=0)
+    return sums / counts[:, None]
+
+
 def bounding_boxes(polygons: Sequence[np.ndarray]) -> np.ndarray:
     """(B, 4) boxes ``(x_min, y_min, x_max, y_max)`` of polygons, metres."""
     if not polygons:

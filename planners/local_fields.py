@@ -23,7 +23,7 @@ from panelnav.planners.fields import (
     _free_velocity_batch,
     _no_panel_batch,
 )
-from panelnav.planners.geometry import polygon_panels, split_segments
+from panelnav.planners.geometry import polygon_panels, split_segments, vertex_means
 from panelnav.planners.panel import (
     TWO_PI,
     budget_terms,
@@ -165,47 +165,55 @@ def _isolated_responses(
 # ---------------------------------------------------------------------------------------------
 
 
-def _vertex_means(polygons: tuple[np.ndarray, ...]) -> np.ndarray:
-    """(B, 2) mean vertex of each polygon, metres."""
-    if not polygons:
-        return np.zeros((0, 2))
-    counts = np.array([len(p) for p in polygons])
-    sums = np.add.reduceat(np.concatenate(polygons), np.cumsum(counts) - counts, axis=0)
-    return sums / counts[:, None]
-
-
 def _nearest_other_bodies(
     tree: scipy.spatial.cKDTree | None,
     candidates: np.ndarray,
     points: np.ndarray,
     own: np.ndarray,
     count: int,
+    dropped: np.ndarray,
 ) -> np.ndarray:
-    """(n, count) the ``count`` candidate bodies nearest to each point, excluding ``own[k]``;
-    -1 where there are fewer. ``tree`` holds the candidates' centres."""
-    count = min(count, max(len(candidates) - 1, 0))
+    """(n, count) the ``count`` candidate bodies nearest to each point, excluding ``own[k]``
+    and the ``dropped`` bodies; -1 where there are fewer. ``tree`` holds the candidates'
+    centres."""
+    available = len(candidates) - 1 - int(np.isin(candidates, dropped).sum())
+    count = min(count, max(available, 0))
     if count <= 0 or tree is None:
         return np.full((len(points), 1), -1)
-    _, found = tree.query(points, k=min(count + 1, len(candidates)))
+    _, found = tree.query(points, k=min(count + 1 + len(dropped), len(candidates)))
     found = candidates[np.asarray(found).reshape(len(points), -1)]
-    order = np.argsort(found == own[:, None], axis=1, kind="stable")
-    return np.take_along_axis(found, order, axis=1)[:, :count]
+    skip = found == own[:, None]
+    if len(dropped):
+        skip |= np.isin(found, dropped)
+    order = np.argsort(skip, axis=1, kind="stable")
+    chosen = np.take_along_axis(found, order, axis=1)[:, :count]
+    return np.where(np.take_along_axis(skip, order, axis=1)[:, :count], -1, chosen)
+
+
+def _robot_body_tree(problem: FieldProblem) -> tuple[np.ndarray, scipy.spatial.cKDTree | None]:
+    """The robot bodies and a k-d tree of their mean vertices (None without robot bodies)."""
+    robot_bodies = np.flatnonzero(problem.body_robot >= 0)
+    centres = vertex_means([problem.bodies[b] for b in robot_bodies])
+    return robot_bodies, scipy.spatial.cKDTree(centres) if len(robot_bodies) else None
 
 
 def _exact_sets(
-    problem: FieldProblem, neighbours: int, goal_neighbours: int
+    problem: FieldProblem,
+    neighbours: int,
+    goal_neighbours: int,
+    dropped: np.ndarray,
+    robot_tree: tuple[np.ndarray, scipy.spatial.cKDTree | None],
 ) -> tuple[np.ndarray, np.ndarray]:
     """Robot bodies kept exactly: ``(near (n, k1), goal (n, k2))`` body indices, -1 padded.
 
     ``near``: the ``neighbours`` robot bodies nearest each robot; ``goal``: the
-    ``goal_neighbours`` nearest its goal, less those already in ``near`` (own body excluded).
+    ``goal_neighbours`` nearest its goal, less those already in ``near`` (own body and
+    ``dropped`` bodies excluded). ``robot_tree``: :func:`_robot_body_tree`.
     """
-    robot_bodies = np.flatnonzero(problem.body_robot >= 0)
-    centres = _vertex_means(problem.bodies)
+    robot_bodies, tree = robot_tree
     own = problem.robot_body
-    tree = scipy.spatial.cKDTree(centres[robot_bodies]) if len(robot_bodies) else None
-    near = _nearest_other_bodies(tree, robot_bodies, problem.positions, own, neighbours)
-    goal = _nearest_other_bodies(tree, robot_bodies, problem.goals, own, goal_neighbours)
+    near = _nearest_other_bodies(tree, robot_bodies, problem.positions, own, neighbours, dropped)
+    goal = _nearest_other_bodies(tree, robot_bodies, problem.goals, own, goal_neighbours, dropped)
     duplicate = (goal[:, :, None] == near[:, None, :]).any(axis=2)
     return near, np.where(duplicate, -1, goal)
 
@@ -587,52 +595,44 @@ class _Obstacles:
         return np.where(self.visible[..., None], out, 0.0)
 
 
-def _obstacles(
-    table: _PanelTable, shapes: _Shapes, plain: tuple[np.ndarray, int], exact: np.ndarray
-) -> _Obstacles:
+@dataclass(frozen=True)
+class _ObstacleBlock:
+    """The obstacle block and its couplings, the same in every field (single-precision
+    tables with one zero row at index ``p`` for padding)."""
+
+    index: np.ndarray  # (m_o,) panel ids
+    matrix: np.ndarray  # (m_o, m_o) J of the obstacle panels
+    inverse: np.ndarray  # (m_o, m_o) its inverse
+    rows: np.ndarray  # (p + 1, m_o) J entries of each panel's control point on obstacle panels
+    cols: np.ndarray  # (p + 1, m_o) J entries of obstacle control points on each panel
+    reduced: np.ndarray  # (p + 1, m_o) rows @ inverse
+    body_cols: np.ndarray  # (B, w, m_o) J of obstacle control points on each body's own panels
+
+
+def _obstacle_block(
+    table: _PanelTable, shapes: _Shapes, plain: tuple[np.ndarray, int]
+) -> _ObstacleBlock:
     """The obstacle block, its inverse and its couplings to every panel and to every body's
     own panels (``plain``: :func:`_plain_bodies`)."""
-    n = len(exact)
     index = table.obstacle
     m_o = len(index)
-    visible = np.ones((n, m_o), dtype=bool)
-    piece = table.piece[index]
-    for j in np.flatnonzero(table.cover_offset[piece + 1] > table.cover_offset[piece]):
-        coverers = table.cover_robot[
-            table.cover_offset[piece[j]] : table.cover_offset[piece[j] + 1]
-        ]
-        visible[:, j] = ~np.isin(exact, coverers).any(axis=1)
     p = len(table.lengths)
     n_bodies, width = shapes.shape.shape[0], shapes.mask.shape[1]
+    f32 = np.float32
     if m_o == 0:
-        empty = np.zeros((p + 1, 0))
-        return _Obstacles(
-            index,
-            visible,
-            np.zeros((0, 0)),
-            np.full(n, -1),
-            np.zeros((0, 0, 0)),
-            empty,
-            empty,
-            empty,
-            np.zeros((n_bodies, width, 0)),
+        empty = np.zeros((p + 1, 0), dtype=f32)
+        square = np.zeros((0, 0))
+        return _ObstacleBlock(
+            index, square, square, empty, empty, empty, np.zeros((n_bodies, width, 0), dtype=f32)
         )
     matrix = influence_matrices(table.starts[index][None], table.ends[index][None])[0]
     inverse = np.linalg.inv(matrix)
-    special_rows = np.flatnonzero(~visible.all(axis=1))
-    special = np.full(n, -1)
-    special[special_rows] = np.arange(len(special_rows))
-    keep = visible[special_rows]
-    pair = keep[:, :, None] & keep[:, None, :]
-    eye = np.eye(m_o, dtype=bool)[None]
-    masked = np.where(pair, matrix[None], np.where(eye, 1.0, 0.0))
-    special_inverse = np.where(pair, np.linalg.inv(masked), 0.0)
-    o_mids, o_normals = table.mids[index][None], table.normals[index][None]
-    o_starts, o_ends = table.starts[index][None], table.ends[index][None]
+    o_mids, o_normals = table.mids[index], table.normals[index]
     rows = np.zeros((p + 1, m_o))
-    rows[:p] = _cross_influence(table.mids, table.normals, o_starts[0], o_ends[0], True)
+    o_starts, o_ends = table.starts[index], table.ends[index]
+    rows[:p] = _cross_influence(table.mids, table.normals, o_starts, o_ends, True)
     cols = np.zeros((p + 1, m_o))
-    cols[:p] = _cross_influence(o_mids[0], o_normals[0], table.starts, table.ends, False).T
+    cols[:p] = _cross_influence(o_mids, o_normals, table.starts, table.ends, False).T
     # Each body's own (polygon) panels: the union panels already computed for plain bodies.
     is_plain, plain_width = plain
     body_cols = np.zeros((n_bodies, width, m_o))
@@ -644,20 +644,52 @@ def _obstacles(
         starts, ends, mask = shapes.panels(others)
         ends = np.where(mask[..., None], ends, starts + np.array([1.0, 0.0]))
         flat = _cross_influence(
-            o_mids[0], o_normals[0], starts.reshape(-1, 2), ends.reshape(-1, 2), False
+            o_mids, o_normals, starts.reshape(-1, 2), ends.reshape(-1, 2), False
         )
         body_cols[others] = np.where(mask[..., None], flat.T.reshape(len(others), width, m_o), 0)
-    f32 = np.float32
-    return _Obstacles(
+    return _ObstacleBlock(
         index,
-        visible,
+        matrix,
         inverse,
-        special,
-        special_inverse,
         rows.astype(f32),
         cols.astype(f32),
         (rows @ inverse).astype(f32),
         body_cols.astype(f32),
+    )
+
+
+def _obstacles(block: _ObstacleBlock, table: _PanelTable, exact: np.ndarray) -> _Obstacles:
+    """The obstacle panels of every field: those not covered by one of its exact bodies
+    ``exact`` (n, e), with the obstacle block's inverse for the fields that see them all and
+    an inverse of their own for the others."""
+    n = len(exact)
+    index = block.index
+    m_o = len(index)
+    visible = np.ones((n, m_o), dtype=bool)
+    piece = table.piece[index]
+    for j in np.flatnonzero(table.cover_offset[piece + 1] > table.cover_offset[piece]):
+        coverers = table.cover_robot[
+            table.cover_offset[piece[j]] : table.cover_offset[piece[j] + 1]
+        ]
+        visible[:, j] = ~np.isin(exact, coverers).any(axis=1)
+    special_rows = np.flatnonzero(~visible.all(axis=1)) if m_o else np.zeros(0, dtype=int)
+    special = np.full(n, -1)
+    special[special_rows] = np.arange(len(special_rows))
+    keep = visible[special_rows]
+    pair = keep[:, :, None] & keep[:, None, :]
+    eye = np.eye(m_o, dtype=bool)[None]
+    masked = np.where(pair, block.matrix[None], np.where(eye, 1.0, 0.0))
+    special_inverse = np.where(pair, np.linalg.inv(masked), 0.0) if len(special_rows) else masked
+    return _Obstacles(
+        index,
+        visible,
+        block.inverse,
+        special,
+        special_inverse,
+        block.rows,
+        block.cols,
+        block.reduced,
+        block.body_cols,
     )
 
 
@@ -1010,6 +1042,22 @@ def _far_bodies(problem: FieldProblem, response: _IsolatedResponse) -> _FarBodie
     return _FarBodies(far, kappa[robot], mu, dip_a[robot], dip_b[robot], push)
 
 
+def _without_push_of(bodies: _FarBodies, problem: FieldProblem, dropped: np.ndarray) -> _FarBodies:
+    """``bodies`` with the sources of the ``dropped`` robot bodies taken out of every other
+    body's push stream ``f`` (:func:`_far_bodies`)."""
+    if len(dropped) == 0:
+        return bodies
+    robot_index = np.cumsum(problem.body_robot >= 0) - 1
+    gone = robot_index[dropped]
+    offset = bodies.centres[:, None] - bodies.centres[None, gone]
+    offset[gone, np.arange(len(gone))] = 1.0  # a body's own source does not push it
+    weight = np.where(np.arange(len(bodies.centres))[:, None] == gone[None, :], 0.0, 1.0)
+    conj_df = -(weight * _reciprocal(offset.real, offset.imag)) @ bodies.kappa[gone]
+    df = np.conj(conj_df) / TWO_PI
+    push = bodies.dip_push + bodies.dip_a * df + bodies.dip_b * np.conj(df)
+    return dataclasses.replace(bodies, dip_push=push)
+
+
 def _row_chunks(rows: int, per_row: int) -> list[slice]:
     """Slices of about :data:`KERNEL_CHUNK` elements over ``rows`` rows of ``per_row``."""
     step = max(1, KERNEL_CHUNK // max(per_row, 1))
@@ -1296,8 +1344,48 @@ def _far_field(problem: FieldProblem, bodies: _FarBodies, excluded: np.ndarray) 
 # ---------------------------------------------------------------------------------------------
 
 
+@dataclass(frozen=True)
+class LocalSetup:
+    """What :func:`solve_fields_local` computes from the bodies alone, whatever the fields:
+    reused by a second solve on the same bodies (e.g. the coordinator's passage test)."""
+
+    bodies: tuple[np.ndarray, ...]
+    """The bodies it was computed for (the problem's, by identity)."""
+    table: _PanelTable
+    response: _IsolatedResponse
+    shapes: _Shapes
+    far_bodies: _FarBodies
+    plain: tuple[np.ndarray, int]
+    obstacle_block: _ObstacleBlock
+    robot_tree: tuple[np.ndarray, scipy.spatial.cKDTree | None]
+
+
+def local_setup(problem: FieldProblem) -> LocalSetup:
+    """The field-independent part of :func:`solve_fields_local` for ``problem``'s bodies."""
+    table = _panel_table(problem)
+    response, shapes = _isolated_responses(problem.bodies, problem.max_panel_length)
+    far_bodies = _far_bodies(problem, response)
+    plain = _plain_bodies(problem, table)
+    block = _obstacle_block(table, shapes, plain)
+    return LocalSetup(
+        problem.bodies,
+        table,
+        response,
+        shapes,
+        far_bodies,
+        plain,
+        block,
+        _robot_body_tree(problem),
+    )
+
+
 def solve_fields_local(
-    problem: FieldProblem, neighbours: int = 8, goal_neighbours: int = 4
+    problem: FieldProblem,
+    neighbours: int = 8,
+    goal_neighbours: int = 4,
+    *,
+    dropped: np.ndarray | None = None,
+    setup: LocalSetup | None = None,
 ) -> FieldBatch:
     """Approximate fields for very many robots (spec §4: neighbours exactly, far field, ``a``
     from the global budget).
@@ -1340,6 +1428,10 @@ def solve_fields_local(
         problem: the fields to solve.
         neighbours: number of robot bodies nearest to the robot kept exactly.
         goal_neighbours: number of robot bodies nearest to the robot's goal kept as panels.
+        dropped: robot bodies left out of every field (neither exact nor far): the fields
+            as if those bodies were absent, on the union pieces of all bodies (so pieces they
+            covered are split where they crossed them). None: none.
+        setup: :func:`local_setup` of these bodies, from an earlier solve; None computes it.
 
     Returns:
         The approximate batch; ``condition`` is NaN (not estimated).
@@ -1351,13 +1443,16 @@ def solve_fields_local(
     if not problem.bodies:
         batch = _no_panel_batch(problem)
         return dataclasses.replace(batch, condition=np.full(n, np.nan))
-    table = _panel_table(problem)
-    near, goal = _exact_sets(problem, neighbours, goal_neighbours)
+    dropped = _dropped_bodies(problem, dropped)
+    if setup is None:
+        setup = local_setup(problem)
+    elif setup.bodies is not problem.bodies:
+        raise ValueError("setup: computed for other bodies than the problem's")
+    table, shapes, plain = setup.table, setup.shapes, setup.plain
+    near, goal = _exact_sets(problem, neighbours, goal_neighbours, dropped, setup.robot_tree)
     exact = np.concatenate([near, goal], axis=1)
-    response, shapes = _isolated_responses(problem.bodies, problem.max_panel_length)
-    far = _far(problem, response, exact)
-    plain = _plain_bodies(problem, table)
-    obstacles = _obstacles(table, shapes, plain, exact)
+    far = _far(problem, _without_push_of(setup.far_bodies, problem, dropped), exact, dropped)
+    obstacles = _obstacles(setup.obstacle_block, table, exact)
     # Bodies near the goal, each on its own; their field joins the far field of the near group.
     g_starts, g_ends, g_mask, g_lengths, g_solved = _goal_bodies(problem, shapes, goal, far)
     gw, gdw = _panel_velocity(g_starts, g_ends, g_mask, g_solved, problem.positions)
@@ -1419,6 +1514,19 @@ def solve_fields_local(
     velocity = velocity + np.stack([w.real, -w.imag], axis=1)
     n_panels = group.mask.sum(axis=1) + g_mask.sum(axis=1) + obstacles.visible.sum(axis=1)
     return FieldBatch(velocity, a_max, a, omega, np.full(n, np.nan), n_panels)
+
+
+def _dropped_bodies(problem: FieldProblem, dropped: np.ndarray | None) -> np.ndarray:
+    """``dropped`` as a sorted array of distinct robot body indices (checked)."""
+    if dropped is None:
+        return np.zeros(0, dtype=int)
+    index = np.unique(np.asarray(dropped, dtype=int).reshape(-1))
+    bad = index[(index < 0) | (index >= len(problem.bodies))]
+    if len(bad) == 0:
+        bad = index[problem.body_robot[index] < 0]
+    if len(bad):
+        raise ValueError(f"dropped: {bad.tolist()} are not robot bodies of the problem")
+    return index
 
 
 def _goal_bodies(
@@ -1492,8 +1600,11 @@ def _stream_rhs(
     return out
 
 
-def _far(problem: FieldProblem, response: _IsolatedResponse, exact: np.ndarray) -> _FarField:
-    """The far field of every robot: all robot bodies but its own and its exact ones."""
+def _far(
+    problem: FieldProblem, bodies: _FarBodies, exact: np.ndarray, dropped: np.ndarray
+) -> _FarField:
+    """The far field of every robot: all robot bodies but its own, its exact ones and the
+    ``dropped`` ones."""
     n = problem.n_fields
     robot_bodies = np.flatnonzero(problem.body_robot >= 0)
     if len(robot_bodies) == 0:
@@ -1501,6 +1612,8 @@ def _far(problem: FieldProblem, response: _IsolatedResponse, exact: np.ndarray) 
         return _FarField(np.zeros(n), np.zeros(n), zero, zero, zero, zero)
     robot_index = np.full(len(problem.bodies), -1)
     robot_index[robot_bodies] = np.arange(len(robot_bodies))
-    excluded = np.concatenate([exact, problem.robot_body[:, None]], axis=1)
+    excluded = np.concatenate(
+        [exact, problem.robot_body[:, None], np.broadcast_to(dropped, (n, len(dropped)))], axis=1
+    )
     excluded = np.where(excluded >= 0, robot_index[np.maximum(excluded, 0)], -1)
-    return _far_field(problem, _far_bodies(problem, response), excluded)
+    return _far_field(problem, bodies, excluded)

@@ -11,7 +11,7 @@ radians.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -44,8 +44,9 @@ from panelnav.planners.geometry import (
     normalise_polygons,
     polygon_pair_distances,
     segments_clear_of_bodies,
+    vertex_means,
 )
-from panelnav.planners.local_fields import solve_fields_local
+from panelnav.planners.local_fields import local_setup, solve_fields_local
 from panelnav.planners.panel_config import PanelConfig
 from panelnav.planners.panel_factor import PanelFactor
 
@@ -369,14 +370,19 @@ class PanelMethodPlanner:
 
         ``prior``: for the block solver, the all-panel factor of an earlier solve in this
         cycle, updated instead of refactorised where the panels agree. The factor used is kept
-        in :attr:`last_factor`.
+        in :attr:`last_factor`; for the local solver, the problem and its
+        :func:`~panelnav.planners.local_fields.local_setup` in :attr:`last_local`.
         """
         self.last_factor: PanelFactor | None = None
         if self.config.solver == "naive":
             return solve_fields_naive(problem)
         if self.config.solver == "local":
+            self.last_local = (problem, local_setup(problem))
             return solve_fields_local(
-                problem, self.config.local_neighbours, self.config.local_goal_neighbours
+                problem,
+                self.config.local_neighbours,
+                self.config.local_goal_neighbours,
+                setup=self.last_local[1],
             )
         batch, self.last_factor = solve_fields_block_factored(
             problem, self.config.condition_estimate, prior
@@ -568,6 +574,9 @@ class PanelMethodPlanner:
         if cfg.solver == "local" and np.any(asked):
             near, radii = self._near_exactly(snap, solved, [bodies[b] for b in blocking])
             asked &= near
+            if np.any(asked) and np.all(blocking_robots >= 0):
+                free = self._local_without(asked, blocking)
+                return self._detours(u, solved, asked, free)
             if np.any(asked):
                 keep = np.intersect1d(
                     keep, self._bodies_near(bodies, body_robot, snap, solved, asked, radii)
@@ -592,11 +601,37 @@ class PanelMethodPlanner:
             assume_normalised=True,
         )
         free = self.solve(problem, self._cycle_factor).velocity
+        return self._detours(u, solved, asked, free)
+
+    def _local_without(self, asked: np.ndarray, blocking: np.ndarray) -> np.ndarray:
+        """(c, 2) the local solver's fields of the ``asked`` solved robots with the robot
+        bodies ``blocking`` left out, on this cycle's problem and setup (no rebuild)."""
+        problem, setup = self.last_local
+        subset = replace(
+            problem,
+            robot_body=problem.robot_body[asked],
+            positions=problem.positions[asked],
+            goals=problem.goals[asked],
+        )
+        cfg = self.config
+        return solve_fields_local(
+            subset,
+            cfg.local_neighbours,
+            cfg.local_goal_neighbours,
+            dropped=blocking,
+            setup=setup,
+        ).velocity
+
+    def _detours(
+        self, u: np.ndarray, solved: np.ndarray, asked: np.ndarray, free: np.ndarray
+    ) -> np.ndarray:
+        """(n,) robots whose field ``u`` turns by more than ``yield_angle_deg`` from the
+        field ``free`` (c, 2) of the ``asked`` solved robots without the blocking bodies."""
         mine = u[solved[asked]]
         cos = np.einsum("ij,ij->i", mine, free) / np.maximum(
             np.hypot(*mine.T) * np.hypot(*free.T), 1e-300
         )
-        detour = cos < math.cos(math.radians(cfg.yield_angle_deg))
+        detour = cos < math.cos(math.radians(self.config.yield_angle_deg))
         result = np.zeros(len(u), dtype=bool)
         result[solved[asked][detour]] = True
         return result
@@ -711,7 +746,7 @@ class PanelMethodPlanner:
             ``(near (n_p,) bool, radii (2, n_p))``: radii round positions and goals, metres.
         """
         cfg = self.config
-        centres = np.array([b.mean(axis=0) for b in blocking]).reshape(-1, 2)
+        centres = vertex_means(blocking)
         robot_centres = snap.positions[snap.active | snap.arrived]
         near = np.zeros(len(solved), dtype=bool)
         radii = np.zeros((2, len(solved)))
@@ -747,7 +782,7 @@ class PanelMethodPlanner:
         relevant = np.flatnonzero(body_robot < 0)
         if len(robot_bodies) == 0:
             return relevant
-        centres = np.array([bodies[b].mean(axis=0) for b in robot_bodies])
+        centres = vertex_means([bodies[b] for b in robot_bodies])
         points = np.concatenate([snap.positions[solved[asked]], snap.goals[solved[asked]]])
         reach = 2.0 * np.concatenate([radii[0, asked], radii[1, asked]])
         found = scipy.spatial.cKDTree(centres).query_ball_point(points, reach)

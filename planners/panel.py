@@ -200,11 +200,18 @@ def influence_matrix(panels: PanelArrays) -> np.ndarray:
     return influence_matrices(panels.starts[None], panels.ends[None])[0]
 
 
+_INFLUENCE_CHUNK = 8192
+"""Matrix entries computed at once by :func:`influence_matrices`: the dozen work arrays of a
+chunk (64 kB each) stay in the core's cache, which makes the elementwise passes about 1.5x
+faster than over a whole 400-panel matrix."""
+
+
 def influence_matrices(starts: np.ndarray, ends: np.ndarray) -> np.ndarray:
     """Many panel system matrices at once: ``J`` of each panel set in a batch.
 
-    Same values as :func:`normal_influence` with ``diagonal=True``, computed in place to save
-    memory traffic; the dtype of the inputs (float64 or float32) is kept.
+    Same values as :func:`normal_influence` with ``diagonal=True``, computed in place, in
+    chunks of rows or of whole matrices, to save memory traffic; the dtype of the inputs
+    (float64 or float32) is kept.
 
     Args:
         starts: (b, m, 2) panel starts of b panel sets, metres.
@@ -218,6 +225,52 @@ def influence_matrices(starts: np.ndarray, ends: np.ndarray) -> np.ndarray:
     tangents = delta / length[..., None]
     normals = np.stack([tangents[..., 1], -tangents[..., 0]], axis=-1)
     mid = 0.5 * (starts + ends)
+    b, m = length.shape
+    out = np.empty((b, m, m), dtype=length.dtype)
+    if b * m == 0:
+        return out
+    # A chunk is a run of whole matrices when they are small, else a run of rows of one.
+    if m * m >= _INFLUENCE_CHUNK:
+        rows = max(1, _INFLUENCE_CHUNK // m)
+        chunks = [(k, k + 1, r, min(r + rows, m)) for k in range(b) for r in range(0, m, rows)]
+    else:
+        count = _INFLUENCE_CHUNK // (m * m)
+        chunks = [(k, min(k + count, b), 0, m) for k in range(0, b, count)]
+    for k0, k1, r0, r1 in chunks:
+        batch = slice(k0, k1)
+        _influence_rows(
+            mid[batch, r0:r1],
+            normals[batch, r0:r1],
+            starts[batch],
+            tangents[batch],
+            normals[batch],
+            length[batch],
+            r0,
+            out[batch, r0:r1],
+        )
+    return out
+
+
+def _influence_rows(
+    mid: np.ndarray,
+    normals: np.ndarray,
+    starts: np.ndarray,
+    tangents: np.ndarray,
+    source_normals: np.ndarray,
+    length: np.ndarray,
+    first_row: int,
+    out: np.ndarray,
+) -> None:
+    """Rows ``first_row ...`` of :func:`influence_matrices` for a run of panel sets.
+
+    Args:
+        mid, normals: (c, r, 2) control points and unit normals of the target rows.
+        starts, tangents, source_normals: (c, m, 2) source panel starts, unit tangents and
+            unit normals.
+        length: (c, m) source panel lengths.
+        first_row: index of the first target row (row i's own panel is column i).
+        out: (c, r, m) output.
+    """
     tx, ty = tangents[:, None, :, 0], tangents[:, None, :, 1]
     rx = mid[:, :, None, 0] - starts[:, None, :, 0]
     ry = mid[:, :, None, 1] - starts[:, None, :, 1]
@@ -226,9 +279,10 @@ def influence_matrices(starts: np.ndarray, ends: np.ndarray) -> np.ndarray:
     eta = rx * ty
     ry *= tx
     eta -= ry
-    m = eta.shape[-1]
-    diagonal = (slice(None), np.arange(m), np.arange(m))
-    eta[diagonal] = 0.0
+    r = eta.shape[1]
+    own = np.arange(r)
+    own_panel = (slice(None), own, own + first_row)
+    eta[own_panel] = 0.0
     eta_sq = np.multiply(eta, eta, out=rx)
     ratio = xi * xi
     ratio += eta_sq
@@ -243,14 +297,13 @@ def influence_matrices(starts: np.ndarray, ends: np.ndarray) -> np.ndarray:
     # On a panel (eta = ±0 between its ends) the outside limit is +π; adding +0.0 turns -0.0
     # into +0.0, for which atan2 gives +π.
     eta += 0.0
-    beta = np.arctan2(eta, denominator)
+    beta = np.arctan2(eta, denominator, out=out)
     log_ratio *= np.matmul(normals, np.swapaxes(tangents, 1, 2))  # t_j . n_i
     log_ratio *= 0.5
-    beta *= np.matmul(normals, np.swapaxes(normals, 1, 2))  # n_j . n_i
+    beta *= np.matmul(normals, np.swapaxes(source_normals, 1, 2))  # n_j . n_i
     beta += log_ratio
     beta *= 1.0 / TWO_PI
-    beta[diagonal] = 0.5
-    return beta
+    beta[own_panel] = 0.5
 
 
 def cross_influence_matrix(targets: PanelArrays, sources: PanelArrays) -> np.ndarray:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -17,6 +18,7 @@ from panelnav.planners.fields import (
     batch_velocity_direction_error_deg,
     field_problem,
 )
+from panelnav.planners.geometry import polygon_pair_distances
 from panelnav.planners.local_fields import solve_fields_local
 from panelnav.planners.multi import PanelConfig, PanelMethodPlanner
 
@@ -268,7 +270,8 @@ def test_far_field_cells_match_pair_sums() -> None:
     problem = problem_of(random_layout(300, rng))
     response, _ = local_fields._isolated_responses(problem.bodies, None)
     bodies = local_fields._far_bodies(problem, response)
-    near, goal = local_fields._exact_sets(problem, 8, 4)
+    tree = local_fields._robot_body_tree(problem)
+    near, goal = local_fields._exact_sets(problem, 8, 4, np.zeros(0, dtype=int), tree)
     robot_index = np.full(len(problem.bodies), -1)
     robot_index[problem.body_robot >= 0] = np.arange(len(bodies.centres))
     excluded = np.concatenate([near, goal, problem.robot_body[:, None]], axis=1)
@@ -294,3 +297,92 @@ def test_far_field_cells_match_pair_sums() -> None:
     assert np.max(np.abs(cells.w0 - w0)) < 0.1 * np.max(np.abs(w0))
     assert np.max(np.abs(cells.w1 - w1)) < 0.02 * np.max(np.abs(w1))
     np.testing.assert_allclose(cells.lkl, weight @ bodies.kappa, rtol=1e-9)
+
+
+# -- dropping bodies and reusing the setup ----------------------------------------------------
+
+
+def _apart(n: int, seed: int) -> WorldSnapshot:
+    """Robots on a jittered grid, far enough apart that no two bodies overlap, and one box."""
+    rng = np.random.default_rng(seed)
+    side = math.ceil(math.sqrt(n))
+    cells = np.array([(i % side, i // side) for i in range(n)], dtype=float)
+    positions = 0.7 * cells + rng.uniform(-0.1, 0.1, (n, 2))
+    goals = positions[rng.permutation(n)] + rng.uniform(-0.2, 0.2, (n, 2))
+    centre = 0.7 * (side - 1) / 2
+    return snapshot_of(
+        positions,
+        goals,
+        rng.uniform(-math.pi, math.pi, n),
+        static=(box(centre + 0.3, centre + 0.3, centre + 0.5, centre + 0.45),),
+    )
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_dropped_bodies_are_absent_from_every_field(seed: int) -> None:
+    # With every other robot exact the approximation is the exact field; dropping bodies that
+    # touch nothing then gives the exact field of the world without them.
+    snapshot = _apart(16, seed)
+    problem = problem_of(snapshot)
+    # Three robot bodies that touch no other body (so the union pieces are the same as in
+    # the world without them).
+    count = len(problem.bodies)
+    pairs = np.array([(i, j) for i in range(count) for j in range(count) if i != j])
+    touching = pairs[polygon_pair_distances(list(problem.bodies), pairs) <= 0.0, 0]
+    free = np.setdiff1d(np.flatnonzero(problem.body_robot >= 0), touching)
+    dropped = free[[1, len(free) // 2, -1]]
+    kept = np.setdiff1d(np.arange(len(problem.bodies)), dropped)
+    solved = np.flatnonzero(~np.isin(problem.robot_body, dropped))
+    remap = np.full(len(problem.bodies), -1)
+    remap[kept] = np.arange(len(kept))
+    without = field_problem(
+        [problem.bodies[b] for b in kept],
+        problem.body_robot[kept],
+        remap[problem.robot_body[solved]],
+        problem.positions[solved],
+        problem.goals[solved],
+        problem.uniform_speed,
+        problem.goal_strength,
+        problem.ratio,
+        max_panel_length=problem.max_panel_length,
+        assume_normalised=True,
+    )
+    subset = dataclasses.replace(
+        problem,
+        robot_body=problem.robot_body[solved],
+        positions=problem.positions[solved],
+        goals=problem.goals[solved],
+    )
+    approx = solve_fields_local(
+        subset, neighbours=problem.n_fields + 1, goal_neighbours=0, dropped=dropped
+    )
+    assert_same_fields(approx, solve_fields_block(without))
+    # And the approximation proper leaves them out of the near sets, the far field and the
+    # push stream alike: as if solving the smaller world with the same settings, up to the
+    # far-field cells (laid out for all the bodies; measured: median 0.02, max 0.6 degrees).
+    approx = solve_fields_local(subset, neighbours=4, goal_neighbours=2, dropped=dropped)
+    reference = solve_fields_local(without, neighbours=4, goal_neighbours=2)
+    error = batch_velocity_direction_error_deg(reference, approx)
+    assert np.median(error) < 0.1 and error.max() < 1.0
+    np.testing.assert_allclose(approx.a_max, reference.a_max, rtol=2e-3)
+    np.testing.assert_array_equal(approx.n_panels, reference.n_panels)
+
+
+def test_a_setup_is_reused_only_for_its_own_bodies() -> None:
+    problem = problem_of(random_layout(60, np.random.default_rng(3)))
+    setup = local_fields.local_setup(problem)
+    fresh = solve_fields_local(problem, 8, 4)
+    reused = solve_fields_local(problem, 8, 4, setup=setup)
+    assert fresh.velocity.tobytes() == reused.velocity.tobytes()
+    assert fresh.a_max.tobytes() == reused.a_max.tobytes()
+    other = problem_of(random_layout(60, np.random.default_rng(4)))
+    with pytest.raises(ValueError, match="setup"):
+        solve_fields_local(other, 8, 4, setup=setup)
+
+
+@pytest.mark.parametrize("dropped", [[-1], [10**6], [0]])
+def test_dropping_anything_but_a_robot_body_is_an_error(dropped: list[int]) -> None:
+    problem = problem_of(crowded(6, 0))
+    assert problem.body_robot[0] < 0  # body 0 is a box
+    with pytest.raises(ValueError, match="dropped"):
+        solve_fields_local(problem, dropped=np.array(dropped))

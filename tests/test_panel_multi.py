@@ -432,6 +432,42 @@ def test_a_robot_pressed_against_a_wall_does_not_set_everyones_pace() -> None:
     np.testing.assert_array_equal(literal.velocities[1], [0.0, 0.0])
 
 
+def _blocked_gap_snapshot(extra: int) -> WorldSnapshot:
+    """A wall with a 0.6 m gap; robot 0 sits in the gap (its inflated body touches both
+    sides), robot 1 waits behind it for the same way through, robot 2 comes from the side far
+    from the gap; ``extra`` more robots far away on the other side."""
+    wall = (box(-0.1, -4.0, 0.1, -0.3), box(-0.1, 0.3, 0.1, 4.0))
+    positions = [(0.0, 0.0), (-1.2, 0.05), (-1.0, 3.0)]
+    goals = [(2.0, 0.0), (2.0, 0.3), (-3.0, 3.0)]
+    for i in range(extra):
+        positions.append((4.0 + 0.7 * (i % 4), -2.0 + 0.7 * (i // 4)))
+        goals.append((4.0 + 0.7 * (i % 4), 2.0 + 0.7 * (i // 4)))
+    return make_snapshot(positions, goals, static=wall)
+
+
+@pytest.mark.parametrize("solver", ["block", "local"])
+@pytest.mark.parametrize("extra", [0, 14])
+def test_a_robot_waits_for_a_passage_another_robot_blocks(solver: str, extra: int) -> None:
+    # Robot 0's inflated body closes the gap, so robot 1's field routes round the far end of
+    # the wall; without robot 0 it would go through: robot 1 yields. Robot 0 (the blocker)
+    # never yields; robot 2's way does not use the gap, so it does not yield.
+    kwargs = {"local_neighbours": 4, "local_goal_neighbours": 2} if solver == "local" else {}
+    planner = PanelMethodPlanner(PanelConfig.robust(solver=solver, **kwargs))
+    result = planner.plan(_blocked_gap_snapshot(extra))
+    yielded = result.diagnostics["yielded"]
+    assert yielded[1] and not yielded[0] and not yielded[2]
+    assert not yielded[3:].any()
+    assert np.all(result.velocities[1] == 0.0) and np.hypot(*result.velocities[0]) > 0.05
+    # Without the blocker the gap is open and nobody yields.
+    snapshot = _blocked_gap_snapshot(extra)
+    moved = make_snapshot(
+        np.concatenate([[[0.0, -3.0]], snapshot.positions[1:]]),
+        snapshot.goals,
+        static=snapshot.static_polygons,
+    )
+    assert not planner.plan(moved).diagnostics["yielded"].any()
+
+
 def test_a_failed_field_with_a_clear_way_drives_straight_to_the_goal() -> None:
     # The end of a crossing run: seven robots parked on their goals at the arms' ends; robot 6
     # is still in the junction. Its goal lies 7 cm from the inflated body of robot 7, parked
