@@ -222,15 +222,13 @@ def _no_panel_batch(problem: FieldProblem) -> FieldBatch:
 def field_coverage(problem: FieldProblem) -> tuple[np.ndarray, np.ndarray]:
     """(n_p,) bools per solved field: the robot lies inside another body (its field is
     meaningless there); the goal lies inside another body (``a_max`` need not show it)."""
-    bodies = list(problem.bodies)
-    result = []
-    for points in (problem.positions, problem.goals):
-        flags = np.zeros(problem.n_fields, dtype=bool)
-        pairs = containing_bodies(points, bodies)
-        other = pairs[pairs[:, 1] != problem.robot_body[pairs[:, 0]]]
-        flags[np.unique(other[:, 0])] = True
-        result.append(flags)
-    return result[0], result[1]
+    n = problem.n_fields
+    pairs = containing_bodies(np.concatenate([problem.positions, problem.goals]), problem.bodies)
+    field = pairs[:, 0] % n if n else pairs[:, 0]
+    other = pairs[pairs[:, 1] != problem.robot_body[field]]
+    flags = np.zeros(2 * n, dtype=bool)
+    flags[other[:, 0]] = True
+    return flags[:n], flags[n:]
 
 
 def batch_velocity_direction_error_deg(reference: FieldBatch, other: FieldBatch) -> np.ndarray:

@@ -102,17 +102,28 @@ def normalise_polygon(vertices: object, name: str = "polygon") -> np.ndarray:
 
 
 def normalise_polygons(polygons: Sequence[object], name: str = "polygons") -> list[np.ndarray]:
-    """:func:`normalise_polygon` applied to each polygon (batched); errors name ``name[i]``."""
+    """:func:`normalise_polygon` applied to each polygon (batched); errors name ``name[i]``.
+
+    ``polygons`` may also be one (g, k, 2) array of g polygons of k vertices.
+    """
     if isinstance(polygons, np.ndarray) and polygons.ndim == 2:
         raise ValueError(f"{name} must be a sequence of (k, 2) polygons, got one (k, 2) array")
-    arrays = [np.asarray(p, dtype=float) for p in polygons]
+    if isinstance(polygons, np.ndarray) and polygons.ndim == 3 and polygons.shape[2] == 2:
+        whole = polygons.astype(float)
+        arrays: list[np.ndarray] = list(whole)
+        groups = {whole.shape[1]: np.arange(len(arrays))} if whole.shape[1] >= 3 else {}
+        stacks = {whole.shape[1]: whole}
+    else:
+        arrays = [np.asarray(p, dtype=float) for p in polygons]
+        members: dict[int, list[int]] = {}
+        for i, array in enumerate(arrays):
+            if array.ndim == 2 and array.shape[1] == 2 and len(array) >= 3:
+                members.setdefault(len(array), []).append(i)
+        groups = {k: np.array(v) for k, v in members.items()}
+        stacks = {k: np.stack([arrays[i] for i in v]) for k, v in members.items()}
     result: list[np.ndarray | None] = [None] * len(arrays)
-    groups: dict[int, list[int]] = {}
-    for i, array in enumerate(arrays):
-        if array.ndim == 2 and array.shape[1] == 2 and len(array) >= 3:
-            groups.setdefault(len(array), []).append(i)
-    for members in groups.values():
-        stack = np.stack([arrays[i] for i in members])  # (g, k, 2)
+    for size, rows in groups.items():
+        stack = stacks[size]  # (g, k, 2)
         previous = np.roll(stack, 1, axis=1)
         step_ok = np.all(np.hypot(*(stack - previous).transpose(2, 0, 1)) > GEOMETRY_TOLERANCE_M, 1)
         x, y = stack[..., 0], stack[..., 1]
@@ -122,9 +133,9 @@ def normalise_polygons(polygons: Sequence[object], name: str = "polygons") -> li
         good = (
             step_ok & np.all(np.isfinite(stack), axis=(1, 2)) & (np.abs(area) > _AREA_TOLERANCE_M2)
         )
-        for row, i in enumerate(members):
-            if good[row]:
-                result[i] = stack[row] if area[row] > 0 else stack[row][::-1].copy()
+        oriented = np.where((area > 0)[:, None, None], stack, stack[:, ::-1])
+        for i, polygon in zip(rows[good].tolist(), oriented[good], strict=True):
+            result[i] = polygon
     return [
         r if r is not None else normalise_polygon(arrays[i], f"{name}[{i}]")
         for i, r in enumerate(result)
@@ -463,18 +474,26 @@ def inflate_polygons(
     (every turn at most ``max_corner_angle``, e.g. rectangles) are done in one batch.
 
     ``assume_normalised``: the polygons are already valid and counter-clockwise (as
-    :func:`normalise_polygons` returns them); skips validation.
+    :func:`normalise_polygons` returns them); skips validation. ``polygons`` may also be one
+    (g, k, 2) array.
     """
+    stacked = isinstance(polygons, np.ndarray) and polygons.ndim == 3
     polys = list(polygons) if assume_normalised else normalise_polygons(polygons)
     radius = check_non_negative(radius, "radius")
     if radius == 0.0:
         return polys
     result: list[np.ndarray | None] = [None] * len(polys)
     groups: dict[int, list[int]] = {}
-    for i, polygon in enumerate(polys):
-        groups.setdefault(len(polygon), []).append(i)
+    if stacked and assume_normalised and len(polys):
+        groups[len(polys[0])] = list(range(len(polys)))
+    else:
+        for i, polygon in enumerate(polys):
+            groups.setdefault(len(polygon), []).append(i)
     for members in groups.values():
-        stack = np.stack([polys[i] for i in members])  # (g, k, 2)
+        if stacked and assume_normalised:
+            stack = np.asarray(polygons, dtype=float)
+        else:
+            stack = np.stack([polys[i] for i in members])  # (g, k, 2)
         edges = np.roll(stack, -1, axis=1) - stack
         tangents = edges / np.linalg.norm(edges, axis=2, keepdims=True)
         normals = np.stack([tangents[..., 1], -tangents[..., 0]], axis=2)
@@ -483,9 +502,8 @@ def inflate_polygons(
         simple = np.all((turn > 1e-9) & (turn <= max_corner_angle + 1e-12), axis=1)
         denominator = 1.0 + np.einsum("gki,gki->gk", n_in, normals)
         grown = stack + radius * (n_in + normals) / denominator[..., None]
-        for row, i in enumerate(members):
-            if simple[row]:
-                result[i] = grown[row]
+        for i, polygon in zip(np.array(members)[simple].tolist(), grown[simple], strict=True):
+            result[i] = polygon
     return [
         r if r is not None else inflate_polygon(polys[i], radius, max_corner_angle)
         for i, r in enumerate(result)

@@ -326,11 +326,14 @@ class PanelMethodPlanner:
         body_robot = [-1] * len(bodies)
         is_body = np.flatnonzero(snap.active | (snap.arrived & cfg.arrived_as_obstacles))
         robot_body = np.full(len(snap.positions), -1)
-        corners = normalise_polygons(list(snap.robot_polygons[is_body]), "snapshot.robot_polygons")
+        corners = normalise_polygons(snap.robot_polygons[is_body], "snapshot.robot_polygons")
+        # One (r, k, 2) array: every robot polygon has the same vertex count k.
+        stacked = np.array(corners).reshape(len(corners), -1, 2)
         if cfg.robot_obstacle == "doubled":
-            robots = [c.mean(axis=0) + 2.0 * (c - c.mean(axis=0)) for c in corners]
+            centres = stacked.mean(axis=1, keepdims=True)
+            robots = list(centres + 2.0 * (stacked - centres))
         else:
-            robots = inflate_polygons(corners, radius, assume_normalised=True)
+            robots = inflate_polygons(stacked, radius, assume_normalised=True)
         robot_body[is_body] = len(bodies) + np.arange(len(is_body))
         bodies.extend(robots)
         body_robot.extend(int(j) for j in is_body)
