@@ -247,9 +247,7 @@ def main(argv: list[str] | None = None) -> None:
         else:
             cells += [f"{'-':>9}", f"{'-':>9}", f"{'skipped':>10}", f"{'-':>11}", f"{'-':>10}"]
         if n in args.approx_sizes or n == args.error_size:
-            local_ms = best_time_ms(
-                lambda s=snapshot: local.plan(s), max(1, args.repeats // 2), args.clock
-            )
+            local_ms = best_time_ms(lambda s=snapshot: local.plan(s), args.repeats, args.clock)
             cells.append(f"{local_ms:>13.1f}")
         else:
             cells.append(f"{'-':>13}")

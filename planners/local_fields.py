@@ -712,7 +712,8 @@ def _plain_bodies(problem: FieldProblem, table: _PanelTable) -> tuple[np.ndarray
 
 def _pair_matrices(table: _PanelTable, bodies: np.ndarray, width: int) -> np.ndarray:
     """(c, k w, k w) panel matrices of the plain bodies ``bodies`` (c, k), assembled from the
-    blocks of each distinct ordered body pair (computed once, shared by all fields)."""
+    single-precision blocks of each distinct ordered body pair (computed once, shared by all
+    fields), as double-precision arrays."""
     count, k = bodies.shape
     n_bodies = len(table.slots)
     keys = (bodies[:, :, None] * n_bodies + bodies[:, None, :]).ravel()
@@ -730,7 +731,9 @@ def _pair_matrices(table: _PanelTable, bodies: np.ndarray, width: int) -> np.nda
     same = np.flatnonzero(row_body == col_body)
     blocks[diagonal[:, None], diagonal[:, None], same[None, :]] = np.float32(0.5)
     blocks = np.ascontiguousarray(blocks.transpose(2, 0, 1))  # (U, w, w)
-    matrix = blocks[inverse].reshape(count, k, k, width, width).transpose(0, 1, 3, 2, 4)
+    # Assembled straight into double precision, the dtype the solve works in.
+    matrix = np.empty((count, k, width, k, width))
+    matrix[...] = blocks[inverse].reshape(count, k, k, width, width).transpose(0, 1, 3, 2, 4)
     return matrix.reshape(count, k * width, k * width)
 
 
@@ -795,7 +798,7 @@ def _solve_near(
             columns = np.ascontiguousarray(obstacles.cols[padded].transpose(0, 2, 1))
             matrix -= reduced @ columns
             right -= reduced @ obstacle_rhs[robots].astype(np.float32)
-        solved = np.linalg.solve(matrix.astype(float), right)
+        solved = np.linalg.solve(np.asarray(matrix, dtype=float), right)
         result[robots, :size] = solved
         if obstacles.count:
             coupled[robots] = columns @ solved.astype(np.float32)
