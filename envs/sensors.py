@@ -697,6 +697,8 @@ def _few_neighbour_slots(
                 candidates[i].append((distance, j))
             if is_present[i]:
                 candidates[j].append((distance, i))
+    if not any(candidates):  # nobody sees anybody (a sparse scene): every slot is empty
+        return np.zeros((n, k, 5))
     values: list[float] = []
     for i, (listed, cos, sin) in enumerate(zip(candidates, *cos_sin.tolist(), strict=True)):
         listed.sort()  # by distance, ties by index

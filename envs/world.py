@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 import pymunk
 import pymunk.autogeometry
+from pymunk._chipmunk_cffi import ffi as _ffi
 from pymunk._chipmunk_cffi import lib as _cp
 
 from panelnav.envs.dynamics import Dynamics, make_dynamics
@@ -56,10 +57,87 @@ COLLISION_SLOP_M = 0.001
 # which cost more than the work at these sizes. ``Space.step`` adds only bookkeeping for
 # bodies added or removed during a step and for post-step callbacks, neither of which a world
 # uses.
-_get_position, _get_velocity = _cp.cpBodyGetPosition, _cp.cpBodyGetVelocity
-_get_angle, _get_angular_velocity = _cp.cpBodyGetAngle, _cp.cpBodyGetAngularVelocity
 _set_position, _set_velocity = _cp.cpBodySetPosition, _cp.cpBodySetVelocity
-_set_angular_velocity, _space_step = _cp.cpBodySetAngularVelocity, _cp.cpSpaceStep
+_space_step = _cp.cpSpaceStep
+
+# Cheaper still than those calls: the robots' and control bodies' motion is read and written
+# in place, through a float64 view of the part of Chipmunk's ``cpBody`` struct that holds it
+# (``_motion_view``). In Chipmunk 7 the struct begins with two function pointers, then mass,
+# its inverse, moment, its inverse and the centre of gravity (2 words, cpFloat being a
+# double), so that position, velocity, force, angle and angular velocity fill words 8 to 15.
+# Writing a kinematic body's velocities there is what ``cpBodySetVelocity`` and
+# ``cpBodySetAngularVelocity`` do: for a body that is not dynamic they only store the value.
+# Robots' views are read-only: their motion is the solver's. When the module loads it checks
+# the layout on a probe body (``_motion_layout_matches``); a pymunk that lays bodies out
+# otherwise gets ``_AccessorMotion`` instead, the same values through the accessors.
+_MOTION_WORDS = slice(8, 16)
+_POSITION, _VELOCITY, _ANGLE, _ANGULAR_VELOCITY = 0, 2, 6, 7
+"""Offsets in a motion view (float64 words): x then y for the vectors."""
+
+
+def _motion_view(body: pymunk.Body) -> np.ndarray:
+    """(8,) float64 view of ``body``'s position (2), velocity (2), force (2), angle and angular
+    velocity inside its Chipmunk struct (world frame, m, m/s, N, rad, rad/s). The view holds
+    the body's C data alive."""
+    words = np.frombuffer(_ffi.buffer(body._body, 8 * _MOTION_WORDS.stop), np.float64)
+    return words[_MOTION_WORDS]
+
+
+class _AccessorMotion:
+    """A body's motion words (see ``_motion_view``) through Chipmunk's accessors: slower, the
+    same values, for a pymunk whose body layout is not the one checked. Velocities and the
+    angular velocity can be written."""
+
+    __slots__ = ("_handle",)
+
+    def __init__(self, body: pymunk.Body) -> None:
+        self._handle = body._body
+
+    def __getitem__(self, word: int) -> float:
+        handle = self._handle
+        if word in (0, 1):
+            position = _cp.cpBodyGetPosition(handle)
+            return position.x if word == 0 else position.y
+        if word in (2, 3):
+            velocity = _cp.cpBodyGetVelocity(handle)
+            return velocity.x if word == 2 else velocity.y
+        if word in (4, 5):
+            force = _cp.cpBodyGetForce(handle)
+            return force.x if word == 4 else force.y
+        if word == _ANGLE:
+            return _cp.cpBodyGetAngle(handle)
+        if word == _ANGULAR_VELOCITY:
+            return _cp.cpBodyGetAngularVelocity(handle)
+        raise IndexError(word)
+
+    def __setitem__(self, word: int, value: float) -> None:
+        handle = self._handle
+        if word in (2, 3):
+            velocity = _cp.cpBodyGetVelocity(handle)
+            pair = (value, velocity.y) if word == 2 else (velocity.x, value)
+            _cp.cpBodySetVelocity(handle, pair)
+        elif word == _ANGULAR_VELOCITY:
+            _cp.cpBodySetAngularVelocity(handle, value)
+        else:
+            raise IndexError(f"motion word {word} is read-only")
+
+    def __array__(self, dtype: object = None, copy: object = None) -> np.ndarray:
+        return np.array([self[word] for word in range(8)], dtype=dtype)
+
+
+def _motion_layout_matches() -> bool:
+    """Whether a motion view reads what pymunk's accessors report (on a probe body)."""
+    probe = pymunk.Body(2.0, 3.0)
+    probe.position, probe.velocity = (0.25, 0.5), (0.75, 1.25)
+    probe.angle, probe.angular_velocity = 1.5, 1.75
+    view = _motion_view(probe)
+    found = (*view[_POSITION : _POSITION + 2], *view[_VELOCITY : _VELOCITY + 2])
+    found += (view[_ANGLE], view[_ANGULAR_VELOCITY])
+    return found == (0.25, 0.5, 0.75, 1.25, 1.5, 1.75)
+
+
+_IN_PLACE = _motion_layout_matches()
+"""Whether worlds read and write motion in place (else through the accessors)."""
 
 
 @dataclass(frozen=True)
@@ -155,6 +233,7 @@ class World:
         self._contact_data: dict = {"touching": set(), "max_penetration": 0.0}
         self._previous_touching: set = set()
         self.space = self._build_space()
+        self._make_motion_views()
         self.static_polygons = tuple(np.asarray(p, dtype=float) for p in scenario.static_obstacles)
         self.wall_polygons = self._wall_polygons() if scenario.arena.walled else ()
         self._moving_shapes = tuple(
@@ -240,6 +319,30 @@ class World:
             self._drive_joints.append(joints)
         return space
 
+    def _make_motion_views(self) -> None:
+        """Motion views (see ``_motion_view``) of the robots (read-only) and of their control
+        bodies, as arrays and as memoryviews (whose items are Python floats)."""
+        if not _IN_PLACE:
+            self._robot_motions = [_AccessorMotion(body) for body in self.robot_bodies]
+            self._robot_words = self._robot_motions
+            self._control_words = [_AccessorMotion(body) for body in self.control_bodies]
+            return
+        self._robot_motions = [_motion_view(body) for body in self.robot_bodies]
+        for view in self._robot_motions:
+            view.flags.writeable = False
+        self._robot_words = [memoryview(view) for view in self._robot_motions]
+        self._control_words = [memoryview(_motion_view(body)) for body in self.control_bodies]
+
+    def __getstate__(self) -> dict:
+        # Views of C memory do not pickle; a copy makes them anew from its own bodies.
+        state = self.__dict__.copy()
+        del state["_robot_motions"], state["_robot_words"], state["_control_words"]
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._make_motion_views()
+
     @staticmethod
     def _add_shape(
         space: pymunk.Space, body: pymunk.Body, polygon: np.ndarray, kind: int, index: int
@@ -280,27 +383,28 @@ class World:
         if self.dynamics.steers_per_substep:
             # The turn rate holds for the whole control period; only the drive direction is
             # re-aimed at every substep (see ``_steer``).
-            for control, (_, turn_rate) in zip(self.control_bodies, clipped, strict=True):
-                _set_angular_velocity(control._body, turn_rate)
+            for control, (_, turn_rate) in zip(self._control_words, clipped, strict=True):
+                control[_ANGULAR_VELOCITY] = turn_rate
         else:
-            headings = [_get_angle(body._body) for body in self.robot_bodies]
+            headings = [robot[_ANGLE] for robot in self._robot_words]
             linear, angular = self.dynamics.control_velocity_rows(clipped, headings)
-            for control, velocity, turn_rate in zip(
-                self.control_bodies, linear, angular, strict=True
+            for control, (vx, vy), turn_rate in zip(
+                self._control_words, linear, angular, strict=True
             ):
-                handle = control._body
-                _set_velocity(handle, velocity)
-                _set_angular_velocity(handle, turn_rate)
+                control[_VELOCITY] = vx
+                control[_VELOCITY + 1] = vy
+                control[_ANGULAR_VELOCITY] = turn_rate
 
     def _steer(self, dt: float) -> None:
         """Aim every unicycle's drive along the heading it will have at the end of the substep,
         so that the velocity it reaches carries no sideways component at that instant."""
         cos, sin = math.cos, math.sin
-        for body, control, (speed, turn_rate) in zip(
-            self.robot_bodies, self.control_bodies, self._command_list, strict=True
+        for robot, control, (speed, turn_rate) in zip(
+            self._robot_words, self._control_words, self._command_list, strict=True
         ):
-            heading = _get_angle(body._body) + turn_rate * dt
-            _set_velocity(control._body, (speed * cos(heading), speed * sin(heading)))
+            heading = robot[_ANGLE] + turn_rate * dt
+            control[_VELOCITY] = speed * cos(heading)
+            control[_VELOCITY + 1] = speed * sin(heading)
 
     def _script_positions(self, first_substep: int, count: int) -> np.ndarray:
         """(m, count, 2) moving-obstacle reference positions at substeps ``first_substep`` ..
@@ -327,16 +431,18 @@ class World:
         if steer and not movers:
             # ``_steer`` inlined, its per-step terms computed once.
             steering = [
-                (body._body, control._body, speed, turn_rate * dt)
-                for body, control, (speed, turn_rate) in zip(
-                    self.robot_bodies, self.control_bodies, self._command_list, strict=True
+                (robot, control, speed, turn_rate * dt)
+                for robot, control, (speed, turn_rate) in zip(
+                    self._robot_words, self._control_words, self._command_list, strict=True
                 )
             ]
             cos, sin = math.cos, math.sin
+            angle, vx, vy = _ANGLE, _VELOCITY, _VELOCITY + 1  # locals: cheaper in the loop
             for _ in range(substeps):
-                for body, control, speed, turn in steering:
-                    heading = _get_angle(body) + turn
-                    _set_velocity(control, (speed * cos(heading), speed * sin(heading)))
+                for robot, control, speed, turn in steering:
+                    heading = robot[angle] + turn
+                    control[vx] = speed * cos(heading)
+                    control[vy] = speed * sin(heading)
                 _space_step(space, dt)
         elif movers:
             # Positions at the start, at the end of every substep, and one substep further (for
@@ -409,21 +515,15 @@ class World:
     # -- reading ------------------------------------------------------------------------------
 
     def robot_state(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Positions (n, 2), headings (n,), velocities (n, 2), angular velocities (n,)."""
-        values: list[float] = []
-        for body in self.robot_bodies:
-            handle = body._body
-            position, velocity = _get_position(handle), _get_velocity(handle)
-            values += (
-                position.x,
-                position.y,
-                _get_angle(handle),
-                velocity.x,
-                velocity.y,
-                _get_angular_velocity(handle),
-            )
-        flat = np.array(values).reshape(-1, 6)
-        return flat[:, 0:2], flat[:, 2], flat[:, 3:5], flat[:, 5]
+        """Positions (n, 2), headings (n,), velocities (n, 2), angular velocities (n,): world
+        frame, m, rad, m/s, rad/s; views of one new array."""
+        motion = np.concatenate(self._robot_motions).reshape(len(self._robot_motions), -1)
+        return (
+            motion[:, _POSITION : _POSITION + 2],
+            motion[:, _ANGLE],
+            motion[:, _VELOCITY : _VELOCITY + 2],
+            motion[:, _ANGULAR_VELOCITY],
+        )
 
     def moving_polygons(self) -> tuple[np.ndarray, ...]:
         """Moving obstacles' current polygons (each (k, 2)), world frame: those of

@@ -605,11 +605,13 @@ def test_neighbours_with_python_floats_match_the_array_version(
     seed: int, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     # Few robots are listed with Python floats, many with arrays: bit for bit the same, ties
-    # (grid positions, a symmetric circle) and zero offsets included.
+    # (grid positions, a symmetric circle), zero offsets and robots all out of each other's
+    # range (a row 5 m apart) included.
     rng = np.random.default_rng(seed)
     layouts = [
         rng.integers(-2, 3, (7, 2)).astype(float),
         rng.uniform(-4, 4, (7, 2)),
+        np.column_stack([5.0 * np.arange(7), rng.uniform(-0.5, 0.5, 7)]),
         2.0
         * np.column_stack(
             [np.cos(np.arange(7) * 2 * np.pi / 7), np.sin(np.arange(7) * 2 * np.pi / 7)]

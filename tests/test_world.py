@@ -569,3 +569,98 @@ def test_robots_are_bodies_of_their_real_size() -> None:
         assert max(xs) - min(xs) == pytest.approx(robot.length)
         assert max(ys) - min(ys) == pytest.approx(robot.width)
     assert world.space.collision_slop <= 0.005
+
+
+def _pymunk_motion(bodies: list) -> bytes:
+    """Every body's position, angle, velocity and angular velocity through pymunk's API."""
+    return np.array(
+        [(*b.position, b.angle, *b.velocity, b.angular_velocity) for b in bodies]
+    ).tobytes()
+
+
+@pytest.mark.parametrize("dynamics", ["holonomic", "unicycle"])
+def test_motion_read_and_written_in_place_is_what_pymunk_reports(dynamics: str) -> None:
+    # The world reads robots and writes control bodies through views of Chipmunk's body
+    # structs: the values are those of pymunk's accessors, bit for bit.
+    scenario = load_scenario("random_clutter", n_robots=5, n_moving=2, seed=6)
+    world = World(scenario, dynamics)
+    rng = np.random.default_rng(8)
+    for step in range(60):
+        commands, _ = _random_commands(world, rng)
+        if step == 40:
+            world.deactivate(3, arrived=False)
+        world.set_commands(commands)
+        clipped = world.dynamics.clip(commands, world.max_speeds, world.max_turn_rates)
+        clipped[~world.active] = 0.0
+        if dynamics == "holonomic":
+            for control, command in zip(world.control_bodies, clipped.tolist(), strict=True):
+                assert (*control.velocity, control.angular_velocity) == (*command, 0.0)
+        else:
+            turn_rates = [control.angular_velocity for control in world.control_bodies]
+            assert turn_rates == clipped[:, 1].tolist()
+        world.step()
+        positions, headings, velocities, angular = world.robot_state()
+        rows = np.column_stack([positions, headings, velocities, angular])
+        assert rows.tobytes() == _pymunk_motion(world.robot_bodies)
+
+
+@pytest.mark.parametrize(
+    ("name", "params"),
+    [("circle_swap", {"n": 6, "radius": 1.0}), ("random_clutter", {"n_moving": 2, "seed": 2})],
+)
+def test_unicycle_steering_matches_steering_through_pymunk(name: str, params: dict) -> None:
+    # Reference: the unicycle drive re-aimed at every substep with pymunk's own API.
+    scenario = load_scenario(name, **params)
+    world, reference = World(scenario, "unicycle"), World(scenario, "unicycle")
+    dt = scenario.physics_dt
+    rng = np.random.default_rng(9)
+    for _ in range(80):
+        commands, _ = _random_commands(world, rng)
+        world.set_commands(commands)
+        clipped = reference.dynamics.clip(commands, reference.max_speeds, reference.max_turn_rates)
+        for control, (_, turn_rate) in zip(reference.control_bodies, clipped, strict=True):
+            control.angular_velocity = float(turn_rate)
+        world.step()
+        for substep in range(scenario.substeps):
+            for body, control, (speed, turn_rate) in zip(
+                reference.robot_bodies, reference.control_bodies, clipped.tolist(), strict=True
+            ):
+                heading = body.angle + turn_rate * dt
+                control.velocity = (speed * math.cos(heading), speed * math.sin(heading))
+            time_s = (reference.steps * scenario.substeps + substep) * dt
+            for body, mover in zip(reference.moving_bodies, scenario.moving_obstacles, strict=True):
+                start, end = mover.motion.position(time_s), mover.motion.position(time_s + dt)
+                body.velocity = tuple((end - start) / dt)
+            reference.space.step(dt)
+            for body, mover in zip(reference.moving_bodies, scenario.moving_obstacles, strict=True):
+                body.position = tuple(mover.motion.position(time_s + dt))
+        reference.steps += 1
+        assert _pymunk_motion(world.robot_bodies) == _pymunk_motion(reference.robot_bodies)
+        assert _pymunk_motion(world.control_bodies) == _pymunk_motion(reference.control_bodies)
+
+
+@pytest.mark.parametrize("dynamics", ["holonomic", "unicycle"])
+def test_worlds_without_in_place_motion_behave_the_same(
+    dynamics: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # A pymunk whose body layout is not the checked one gets the accessors instead of views
+    # of the body structs: the same rollout, bit for bit.
+    from panelnav.envs import world as world_module
+
+    scenario = load_scenario("random_clutter", n_robots=4, n_moving=2, seed=7)
+    fast = World(scenario, dynamics)
+    monkeypatch.setattr(world_module, "_IN_PLACE", False)
+    slow = World(scenario, dynamics)
+    assert not isinstance(slow._control_words[0], memoryview)
+    rng = np.random.default_rng(3)
+    for step in range(60):
+        commands, _ = _random_commands(fast, rng)
+        if step == 30:
+            fast.deactivate(2, arrived=True)
+            slow.deactivate(2, arrived=True)
+        fast.set_commands(commands)
+        slow.set_commands(commands)
+        assert fast.step() == slow.step()
+        assert _state(fast) == _state(slow)
+        for a, b in zip(fast.robot_state(), slow.robot_state(), strict=True):
+            assert a.tobytes() == b.tobytes()
