@@ -1382,6 +1382,19 @@ def local_setup(problem: FieldProblem) -> LocalSetup:
     )
 
 
+def exact_bodies(
+    problem: FieldProblem, neighbours: int, goal_neighbours: int, setup: LocalSetup
+) -> np.ndarray:
+    """(n, k) the robot bodies :func:`solve_fields_local` keeps as panels in each field (the
+    ``neighbours`` nearest the robot, then the ``goal_neighbours`` nearest its goal), -1 padded;
+    ``setup``: :func:`local_setup` of the problem's bodies."""
+    if setup.bodies is not problem.bodies:
+        raise ValueError("setup: computed for other bodies than the problem's")
+    none = np.zeros(0, dtype=int)
+    near, goal = _exact_sets(problem, neighbours, goal_neighbours, none, setup.robot_tree)
+    return np.concatenate([near, goal], axis=1)
+
+
 def solve_fields_local(
     problem: FieldProblem,
     neighbours: int = 8,

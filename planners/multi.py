@@ -46,7 +46,7 @@ from panelnav.planners.geometry import (
     segments_clear_of_bodies,
     vertex_means,
 )
-from panelnav.planners.local_fields import local_setup, solve_fields_local
+from panelnav.planners.local_fields import exact_bodies, local_setup, solve_fields_local
 from panelnav.planners.panel_config import PanelConfig
 from panelnav.planners.panel_factor import PanelFactor
 
@@ -574,12 +574,18 @@ class PanelMethodPlanner:
         keep = np.setdiff1d(np.arange(len(bodies)), blocking)
         asked = candidates[solved].copy()
         asked &= ~np.isin(solved, blocking_robots[blocking_robots >= 0])
+        if cfg.solver == "local" and np.any(asked) and np.all(blocking_robots >= 0):
+            # Only robots that see a blocking body exactly can see the passage close (the far
+            # field cannot express it); their fields are solved again without those bodies.
+            problem, setup = self.last_local
+            exact = exact_bodies(problem, cfg.local_neighbours, cfg.local_goal_neighbours, setup)
+            asked &= np.isin(exact, blocking).any(axis=1)
+            if not np.any(asked):
+                return np.zeros(len(u), dtype=bool)
+            return self._detours(u, solved, asked, self._local_without(asked, blocking))
         if cfg.solver == "local" and np.any(asked):
             near, radii = self._near_exactly(snap, solved, [bodies[b] for b in blocking])
             asked &= near
-            if np.any(asked) and np.all(blocking_robots >= 0):
-                free = self._local_without(asked, blocking)
-                return self._detours(u, solved, asked, free)
             if np.any(asked):
                 keep = np.intersect1d(
                     keep, self._bodies_near(bodies, body_robot, snap, solved, asked, radii)
