@@ -64,14 +64,14 @@ class Args:
     """Timed runs per measurement (the minimum is reported)."""
     error_size: int = 200
     """Robot count at which the approximation's direction error is measured."""
-    error_layouts: int = 3
+    error_layouts: int = 10
     """Number of random layouts the direction error is pooled over."""
     neighbours: int = 8
     """Nearest robots treated exactly by the approximation."""
     goal_neighbours: int = 4
     """Robots nearest to each goal treated exactly by the approximation."""
     seed: int = 0
-    """Seed of the layout generator."""
+    """Seed of the layouts (each drawn from its own generator, seeded with this and the size)."""
     clock: str = "wall"
     """``"wall"``: elapsed time; ``"cpu"``: this process's CPU time (less sensitive to other
     load on the machine, since BLAS runs on one thread)."""
@@ -198,7 +198,6 @@ def _thread_note() -> str:
 
 def main(argv: list[str] | None = None) -> None:
     args = parse_args(argv)
-    rng = np.random.default_rng(args.seed)
     exact = PanelMethodPlanner(PanelConfig.robust(solver="block"))
     local = PanelMethodPlanner(
         PanelConfig.robust(
@@ -222,7 +221,8 @@ def main(argv: list[str] | None = None) -> None:
     print(header)
     print("-" * len(header))
     for n in sorted(set(args.sizes) | set(args.approx_sizes)):
-        snapshot = random_layout(n, rng)
+        # Seeded by size, so that timing a subset of the sizes times the same layouts.
+        snapshot = random_layout(n, np.random.default_rng([args.seed, n]))
         problem, _ = exact.build_problem(snapshot)
         panels = robot_panel_sets(problem).base.count
         cells = [f"{n:>6}", f"{panels:>6}"]
@@ -261,7 +261,8 @@ def main(argv: list[str] | None = None) -> None:
 
     # Direction error of the approximation against the exact field.
     errors, usable, absolute = [], [], []
-    for _ in range(args.error_layouts):
+    for layout in range(args.error_layouts):
+        rng = np.random.default_rng([args.seed, args.error_size, layout + 1])
         snapshot = random_layout(args.error_size, rng)
         problem, _ = exact.build_problem(snapshot)
         reference = solve_fields_block(problem)
