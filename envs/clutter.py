@@ -23,6 +23,15 @@ from panelnav.envs.scenario import (
 
 _ROBOT_LENGTH, _ROBOT_WIDTH = 0.20, 0.15
 _MAX_TRIES = 4000
+"""Draws per obstacle, lane or robot before the first layout is given up."""
+_RETRY_TRIES = 400
+"""Draws per item in the later layouts (a fresh layout is the better use of the draws)."""
+_LAYOUTS = 25
+"""Layouts drawn (each from its own generator derived from the seed) before giving up."""
+
+
+class _OutOfRoom(ScenarioError):
+    """A layout ran out of room for the next obstacle, lane or robot."""
 
 
 def _random_convex(rng: np.random.Generator, radius: float) -> np.ndarray:
@@ -59,11 +68,16 @@ def random_clutter(
 ) -> Scenario:
     """A walled square arena of side ``arena_size`` metres with random convex obstacles.
 
+    Obstacles, lanes and robots are placed one after another by rejection sampling. A layout
+    whose early draws leave no room for a later item is drawn again from a generator derived
+    from the seed (``default_rng([seed, attempt])``, up to 25 layouts), so the same seed always
+    gives the same scenario.
+
     Args:
         n_robots: robots, 0.20 x 0.15 m each, with random starts and goals.
         n_obstacles: static convex polygons (circumradius 0.25-0.6 m).
         n_moving: small obstacles shuttling back and forth along straight lanes (0.05-0.15 m/s).
-        seed: the only source of randomness; the same seed gives the same scenario.
+        seed: the only source of randomness, an integer >= 0.
         arena_size: side of the square arena, metres.
         max_speed: robots' speed limit, m/s.
 
@@ -74,10 +88,43 @@ def random_clutter(
         ("n_robots", n_robots, 1),
         ("n_obstacles", n_obstacles, 0),
         ("n_moving", n_moving, 0),
+        ("seed", seed, 0),
     ):
         if int(value) != value or value < low:
             raise ScenarioError(name, f"must be an integer >= {low}, got {value!r}")
-    rng = np.random.default_rng(seed)
+    error: _OutOfRoom | None = None
+    for attempt in range(_LAYOUTS):
+        rng = np.random.default_rng(int(seed) if attempt == 0 else [int(seed), attempt])
+        try:
+            tries = _MAX_TRIES if attempt == 0 else _RETRY_TRIES
+            return _layout(
+                rng,
+                int(n_robots),
+                int(n_obstacles),
+                int(n_moving),
+                seed,
+                arena_size,
+                max_speed,
+                tries,
+            )
+        except _OutOfRoom as out_of_room:
+            error = out_of_room
+    assert error is not None
+    raise error
+
+
+def _layout(
+    rng: np.random.Generator,
+    n_robots: int,
+    n_obstacles: int,
+    n_moving: int,
+    seed: int,
+    arena_size: float,
+    max_speed: float,
+    tries: int,
+) -> Scenario:
+    """One random layout of :func:`random_clutter` drawn from ``rng``; raises
+    :class:`_OutOfRoom` if an item finds no room in ``tries`` draws."""
     half = 0.5 * arena_size
     robot_radius = 0.5 * math.hypot(_ROBOT_LENGTH, _ROBOT_WIDTH)
     clearance = 2.0 * robot_radius + 0.2
@@ -87,15 +134,17 @@ def random_clutter(
             raise ScenarioError("arena_size", f"{arena_size} m is too small for the clearances")
         return rng.uniform(-half + margin, half - margin, size=2)
 
-    def give_up(what: str) -> ScenarioError:
-        return ScenarioError(
-            what, f"could not place it with {clearance:.2f} m clearance in a {arena_size} m arena"
+    def give_up(what: str) -> _OutOfRoom:
+        return _OutOfRoom(
+            what,
+            f"could not place it with {clearance:.2f} m clearance in a {arena_size} m arena "
+            f"(in {_LAYOUTS} layouts)",
         )
 
     discs: list[tuple[np.ndarray, float]] = []  # static obstacles and goals: (centre, radius)
     statics = []
     for i in range(int(n_obstacles)):
-        for _ in range(_MAX_TRIES):
+        for _ in range(tries):
             radius = float(rng.uniform(0.25, 0.6))
             centre = sample_centre(radius + clearance)
             if all(np.linalg.norm(centre - c) >= radius + r + clearance for c, r in discs):
@@ -108,7 +157,7 @@ def random_clutter(
     lanes: list[tuple[np.ndarray, np.ndarray, float]] = []
     movers = []
     for i in range(int(n_moving)):
-        for _ in range(_MAX_TRIES):
+        for _ in range(tries):
             radius = float(rng.uniform(0.1, 0.2))
             a = sample_centre(radius + clearance)
             angle = rng.uniform(0.0, 2.0 * np.pi)
@@ -144,7 +193,7 @@ def random_clutter(
     starts: list[np.ndarray] = []
     goal_discs: list[np.ndarray] = []
     for i in range(int(n_robots)):
-        for _ in range(_MAX_TRIES):
+        for _ in range(tries):
             goal = sample_centre(robot_radius + clearance)
             start = sample_centre(robot_radius + 0.1)
             if np.linalg.norm(goal - start) < 1.0:

@@ -18,6 +18,7 @@ from panelnav.envs import (
     Scenario,
     ScenarioError,
     Waypoints,
+    clutter,
     list_scenarios,
     load_scenario,
     read_scenario_file,
@@ -481,6 +482,27 @@ def test_random_clutter_is_reproducible_from_its_seed() -> None:
         n_robots=6, n_moving=2, seed=9
     )
     assert random_clutter(seed=3) != random_clutter(seed=4)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 6, 7, 10])
+def test_dense_clutter_draws_a_new_layout_when_one_runs_out_of_room(seed: int) -> None:
+    # For these seeds the first layout of 8 robots, 8 obstacles and 2 lanes leaves no room for
+    # a later robot; a layout drawn from a generator derived from the seed fits, the same one
+    # every time, and keeps every promise of the generator.
+    first = np.random.default_rng(seed)
+    with pytest.raises(ScenarioError, match="could not place"):
+        clutter._layout(first, 8, 8, 2, seed, 6.0, 0.2, clutter._MAX_TRIES)
+    scenario = random_clutter(n_robots=8, n_obstacles=8, n_moving=2, seed=seed)
+    assert scenario == random_clutter(n_robots=8, n_obstacles=8, n_moving=2, seed=seed)
+    assert len(scenario.robots) == 8 and len(scenario.static_obstacles) == 8
+    _check_clutter(scenario)
+
+
+def test_clutter_that_cannot_fit_fails_quickly_and_names_the_item() -> None:
+    with pytest.raises(ScenarioError, match=r"static_obstacles\[\d+\]: could not place"):
+        random_clutter(n_robots=2, n_obstacles=40, n_moving=0, seed=0)
+    with pytest.raises(ScenarioError, match="seed"):
+        random_clutter(seed=-1)
 
 
 def test_random_clutter_uses_no_global_random_state() -> None:
