@@ -985,10 +985,18 @@ def _points_in_boxes(points: np.ndarray, boxes: np.ndarray) -> tuple[np.ndarray,
     small_index = np.flatnonzero(small)
     centres = 0.5 * (boxes[small_index, :2] + boxes[small_index, 2:])
     tree = scipy.spatial.cKDTree(centres)
-    found = tree.query_ball_point(points, r=float(half[small_index].max()) + 1e-12)
-    counts = np.array([len(f) for f in found])
-    rows = np.repeat(all_points, counts)
-    cols = small_index[np.concatenate(found).astype(int)] if counts.sum() else rows[:0]
+    reach = float(half[small_index].max()) + 1e-12
+    # The k nearest centres within reach, k doubled until no point has more (fixed-size
+    # arrays, cheaper than the ball query's lists).
+    k = min(8, len(centres))
+    while True:
+        distance, found = tree.query(points, k=k, distance_upper_bound=reach)
+        distance, found = distance.reshape(len(points), k), found.reshape(len(points), k)
+        if k == len(centres) or not np.isfinite(distance[:, -1]).any():
+            break
+        k = min(2 * k, len(centres))
+    rows, slot = np.nonzero(np.isfinite(distance))
+    cols = small_index[found[rows, slot]]
     b = boxes[cols]
     p = points[rows]
     hit = (p[:, 0] >= b[:, 0]) & (p[:, 0] <= b[:, 2]) & (p[:, 1] >= b[:, 1]) & (p[:, 1] <= b[:, 3])

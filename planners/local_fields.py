@@ -1382,17 +1382,17 @@ def local_setup(problem: FieldProblem) -> LocalSetup:
     )
 
 
-def exact_bodies(
+def exact_sets(
     problem: FieldProblem, neighbours: int, goal_neighbours: int, setup: LocalSetup
-) -> np.ndarray:
-    """(n, k) the robot bodies :func:`solve_fields_local` keeps as panels in each field (the
-    ``neighbours`` nearest the robot, then the ``goal_neighbours`` nearest its goal), -1 padded;
-    ``setup``: :func:`local_setup` of the problem's bodies."""
+) -> tuple[np.ndarray, np.ndarray]:
+    """``(near (n, k1), goal (n, k2))``: the robot bodies :func:`solve_fields_local` keeps as
+    panels in each field, -1 padded: the ``neighbours`` nearest the robot, solved together
+    with the obstacles, and the ``goal_neighbours`` nearest its goal (less those in ``near``),
+    each solved on its own. ``setup``: :func:`local_setup` of the problem's bodies."""
     if setup.bodies is not problem.bodies:
         raise ValueError("setup: computed for other bodies than the problem's")
     none = np.zeros(0, dtype=int)
-    near, goal = _exact_sets(problem, neighbours, goal_neighbours, none, setup.robot_tree)
-    return np.concatenate([near, goal], axis=1)
+    return _exact_sets(problem, neighbours, goal_neighbours, none, setup.robot_tree)
 
 
 def solve_fields_local(
@@ -1402,6 +1402,7 @@ def solve_fields_local(
     *,
     dropped: np.ndarray | None = None,
     setup: LocalSetup | None = None,
+    exact: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> FieldBatch:
     """Approximate fields for very many robots (spec §4: neighbours exactly, far field, ``a``
     from the global budget).
@@ -1448,6 +1449,8 @@ def solve_fields_local(
             as if those bodies were absent, on the union pieces of all bodies (so pieces they
             covered are split where they crossed them). None: none.
         setup: :func:`local_setup` of these bodies, from an earlier solve; None computes it.
+        exact: :func:`exact_sets` of these fields and settings, already computed (not with
+            ``dropped``); None computes them.
 
     Returns:
         The approximate batch; ``condition`` is NaN (not estimated).
@@ -1465,7 +1468,14 @@ def solve_fields_local(
     elif setup.bodies is not problem.bodies:
         raise ValueError("setup: computed for other bodies than the problem's")
     table, shapes, plain = setup.table, setup.shapes, setup.plain
-    near, goal = _exact_sets(problem, neighbours, goal_neighbours, dropped, setup.robot_tree)
+    if exact is None:
+        near, goal = _exact_sets(problem, neighbours, goal_neighbours, dropped, setup.robot_tree)
+    elif len(dropped):
+        raise ValueError("exact: the exact sets are chosen afresh when bodies are dropped")
+    elif len(exact) != 2 or any(np.shape(x)[:1] != (n,) for x in exact):
+        raise ValueError(f"exact: expected (near, goal) arrays with {n} rows")
+    else:
+        near, goal = (np.asarray(x, dtype=int) for x in exact)
     exact = np.concatenate([near, goal], axis=1)
     far = _far(problem, _without_push_of(setup.far_bodies, problem, dropped), exact, dropped)
     obstacles = _obstacles(setup.obstacle_block, table, exact)

@@ -46,7 +46,7 @@ from panelnav.planners.geometry import (
     segments_clear_of_bodies,
     vertex_means,
 )
-from panelnav.planners.local_fields import exact_bodies, local_setup, solve_fields_local
+from panelnav.planners.local_fields import exact_sets, local_setup, solve_fields_local
 from panelnav.planners.panel_config import PanelConfig
 from panelnav.planners.panel_factor import PanelFactor
 
@@ -373,20 +373,19 @@ class PanelMethodPlanner:
 
         ``prior``: for the block solver, the all-panel factor of an earlier solve in this
         cycle, updated instead of refactorised where the panels agree. The factor used is kept
-        in :attr:`last_factor`; for the local solver, the problem and its
-        :func:`~panelnav.planners.local_fields.local_setup` in :attr:`last_local`.
+        in :attr:`last_factor`; for the local solver, the problem, its
+        :func:`~panelnav.planners.local_fields.local_setup` and its
+        :func:`~panelnav.planners.local_fields.exact_sets` in :attr:`last_local`.
         """
         self.last_factor: PanelFactor | None = None
         if self.config.solver == "naive":
             return solve_fields_naive(problem)
         if self.config.solver == "local":
-            self.last_local = (problem, local_setup(problem))
-            return solve_fields_local(
-                problem,
-                self.config.local_neighbours,
-                self.config.local_goal_neighbours,
-                setup=self.last_local[1],
-            )
+            k, k_goal = self.config.local_neighbours, self.config.local_goal_neighbours
+            setup = local_setup(problem)
+            exact = exact_sets(problem, k, k_goal, setup)
+            self.last_local = (problem, setup, exact)
+            return solve_fields_local(problem, k, k_goal, setup=setup, exact=exact)
         batch, self.last_factor = solve_fields_block_factored(
             problem, self.config.condition_estimate, prior
         )
@@ -577,9 +576,8 @@ class PanelMethodPlanner:
         if cfg.solver == "local" and np.any(asked) and np.all(blocking_robots >= 0):
             # Only robots that see a blocking body exactly can see the passage close (the far
             # field cannot express it); their fields are solved again without those bodies.
-            problem, setup = self.last_local
-            exact = exact_bodies(problem, cfg.local_neighbours, cfg.local_goal_neighbours, setup)
-            asked &= np.isin(exact, blocking).any(axis=1)
+            near, goal = self.last_local[2]
+            asked &= np.isin(np.concatenate([near, goal], axis=1), blocking).any(axis=1)
             if not np.any(asked):
                 return np.zeros(len(u), dtype=bool)
             return self._detours(u, solved, asked, self._local_without(asked, blocking))
@@ -615,7 +613,7 @@ class PanelMethodPlanner:
     def _local_without(self, asked: np.ndarray, blocking: np.ndarray) -> np.ndarray:
         """(c, 2) the local solver's fields of the ``asked`` solved robots with the robot
         bodies ``blocking`` left out, on this cycle's problem and setup (no rebuild)."""
-        problem, setup = self.last_local
+        problem, setup, _ = self.last_local
         subset = replace(
             problem,
             robot_body=problem.robot_body[asked],

@@ -375,9 +375,19 @@ def test_a_setup_is_reused_only_for_its_own_bodies() -> None:
     reused = solve_fields_local(problem, 8, 4, setup=setup)
     assert fresh.velocity.tobytes() == reused.velocity.tobytes()
     assert fresh.a_max.tobytes() == reused.a_max.tobytes()
+    exact = local_fields.exact_sets(problem, 8, 4, setup)
+    given = solve_fields_local(problem, 8, 4, setup=setup, exact=exact)
+    assert fresh.velocity.tobytes() == given.velocity.tobytes()
     other = problem_of(random_layout(60, np.random.default_rng(4)))
     with pytest.raises(ValueError, match="setup"):
         solve_fields_local(other, 8, 4, setup=setup)
+    with pytest.raises(ValueError, match="setup"):
+        local_fields.exact_sets(other, 8, 4, setup)
+    with pytest.raises(ValueError, match="exact"):
+        solve_fields_local(problem, 8, 4, exact=(exact[0][:5], exact[1][:5]))
+    robot_body = int(np.flatnonzero(problem.body_robot >= 0)[0])
+    with pytest.raises(ValueError, match="exact"):
+        solve_fields_local(problem, 8, 4, exact=exact, dropped=np.array([robot_body]))
 
 
 @pytest.mark.parametrize("dropped", [[-1], [10**6], [0]])

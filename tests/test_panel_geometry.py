@@ -276,14 +276,18 @@ def test_overlapping_box_pairs_matches_brute_force() -> None:
     assert pairs == brute
 
 
-def test_containing_bodies_with_many_bodies_matches_the_dense_box_test() -> None:
+@pytest.mark.parametrize(("side", "minimum"), [(15.0, 50), (3.0, 1000)])
+def test_containing_bodies_with_many_bodies_matches_the_dense_box_test(
+    side: float, minimum: int
+) -> None:
+    # Sparse bodies, and bodies so crowded that a point lies in dozens of them.
     import panelnav.planners.geometry as geometry
 
     rng = np.random.default_rng(0)
     unit = np.array([[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0], [-1.0, 1.0]])
-    polygons = [c + rng.uniform(0.1, 0.4) * unit for c in rng.uniform(-15, 15, (400, 2))]
+    polygons = [c + rng.uniform(0.1, 0.4) * unit for c in rng.uniform(-side, side, (400, 2))]
     polygons.append(np.array([[-20.0, -1.0], [20.0, -1.0], [20.0, 1.0], [-20.0, 1.0]]))
-    points = rng.uniform(-15, 15, (400, 2))
+    points = rng.uniform(-side, side, (400, 2))
     found = geometry.containing_bodies(points, polygons)
     limit = geometry._DENSE_BOX_TEST_PAIRS
     try:
@@ -291,5 +295,5 @@ def test_containing_bodies_with_many_bodies_matches_the_dense_box_test() -> None
         dense = geometry.containing_bodies(points, polygons)
     finally:
         geometry._DENSE_BOX_TEST_PAIRS = limit
-    assert len(found) > 50
+    assert len(found) > minimum
     np.testing.assert_array_equal(found, dense)
