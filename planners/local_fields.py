@@ -1431,15 +1431,15 @@ def solve_fields_local(
     Cost. O(n (k² w² + k³ w³) + n N_c) for n robots, k near bodies of w panels and N_c ≈
     n / :data:`BODIES_PER_CELL` far-field cells: one batched k w × k w solve per robot, panel
     blocks computed once per distinct body pair, far cells summed per robot only for the goal
-    sink's part. Measured on the benchmark layouts (``baselines.bench_planner``, one BLAS
-    thread, CPU time, minimum of 12 runs, on a 2-core machine shared with other work): about
-    21 / 42 / 80 ms at 200 / 500 / 1000 robots. At 1000 robots about half is the near group
-    (the batched 32 × 32 solves alone 10-15 ms), a third the far field.
+    sink's part. At 1000 robots about half of the time is the near group (the batched
+    32 × 32 solves alone 7-15 ms, the body-pair blocks about as much), a third the far field;
+    ``baselines.bench_planner`` times whole planning cycles.
 
     Measured error against :func:`solve_fields_block` (benchmark layouts, 8 + 4 neighbours,
-    fields the coordinator follows): median direction error 0.84°, p90 2.5°, max 7.8° at 200
-    robots (3 layouts); median 1.2° / max 9.9° at 500 and 0.9° / 5.9° at 1000 robots (one
-    layout each); ``a_max`` within 2 % (median).
+    fields the coordinator follows, 200 robots, 10 layouts): median direction error 0.93°, p90
+    2.8°, max 19.5°; ``a_max`` within 2 % (median). The largest errors are in slow fields next
+    to an obstacle: far robots are isolated multipoles that do not see the obstacles, and
+    keeping more robots exact removes that only slowly.
 
     Args:
         problem: the fields to solve.
