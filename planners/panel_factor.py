@@ -179,11 +179,29 @@ def panel_factor(panels: PanelArrays, prior: PanelFactor | None = None) -> Panel
         return factorise(panels)
     x_t = x @ t_inverse
     kept += x_t @ y
-    # Assembled in (shared, added) order, then put into the new panels' order.
-    order = np.argsort(np.concatenate([common_new, added_new]), kind="stable")
-    matrix = _block(np.block([[shared_matrix, b], [c, d]]), order, order)
-    new_inverse = _block(np.block([[kept, -x_t], [-t_inverse @ y, t_inverse]]), order, order)
+    # Scattered straight into the new panels' order.
+    matrix = _assemble(common_new, added_new, shared_matrix, b, c, d)
+    new_inverse = _assemble(common_new, added_new, kept, -x_t, -t_inverse @ y, t_inverse)
     return PanelFactor(keys, matrix, new_inverse, updated=True)
+
+
+def _assemble(
+    shared: np.ndarray,
+    added: np.ndarray,
+    top_left: np.ndarray,
+    top_right: np.ndarray,
+    bottom_left: np.ndarray,
+    bottom_right: np.ndarray,
+) -> np.ndarray:
+    """The matrix whose (shared, added) blocks are given, in the order of the positions
+    ``shared`` and ``added`` (which together list every row once)."""
+    size = len(shared) + len(added)
+    out = np.empty((size, size), dtype=top_left.dtype)
+    out[np.ix_(shared, shared)] = top_left
+    out[np.ix_(shared, added)] = top_right
+    out[np.ix_(added, shared)] = bottom_left
+    out[np.ix_(added, added)] = bottom_right
+    return out
 
 
 def _block(matrix: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
