@@ -1382,6 +1382,12 @@ def local_setup(problem: FieldProblem) -> LocalSetup:
     )
 
 
+def _check_setup(problem: FieldProblem, setup: LocalSetup) -> None:
+    """Raise unless ``setup`` was computed for ``problem``'s bodies."""
+    if setup.bodies is not problem.bodies:
+        raise ValueError("setup: computed for other bodies than the problem's")
+
+
 def exact_sets(
     problem: FieldProblem, neighbours: int, goal_neighbours: int, setup: LocalSetup
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -1389,8 +1395,7 @@ def exact_sets(
     panels in each field, -1 padded: the ``neighbours`` nearest the robot, solved together
     with the obstacles, and the ``goal_neighbours`` nearest its goal (less those in ``near``),
     each solved on its own. ``setup``: :func:`local_setup` of the problem's bodies."""
-    if setup.bodies is not problem.bodies:
-        raise ValueError("setup: computed for other bodies than the problem's")
+    _check_setup(problem, setup)
     none = np.zeros(0, dtype=int)
     return _exact_sets(problem, neighbours, goal_neighbours, none, setup.robot_tree)
 
@@ -1465,8 +1470,8 @@ def solve_fields_local(
     dropped = _dropped_bodies(problem, dropped)
     if setup is None:
         setup = local_setup(problem)
-    elif setup.bodies is not problem.bodies:
-        raise ValueError("setup: computed for other bodies than the problem's")
+    else:
+        _check_setup(problem, setup)
     table, shapes, plain = setup.table, setup.shapes, setup.plain
     if exact is None:
         near, goal = _exact_sets(problem, neighbours, goal_neighbours, dropped, setup.robot_tree)

@@ -570,7 +570,6 @@ class PanelMethodPlanner:
         if len(blocking) == 0:
             return np.zeros(len(u), dtype=bool)
         blocking_robots = body_robot[blocking]
-        keep = np.setdiff1d(np.arange(len(bodies)), blocking)
         asked = candidates[solved].copy()
         asked &= ~np.isin(solved, blocking_robots[blocking_robots >= 0])
         if cfg.solver == "local" and np.any(asked) and np.all(blocking_robots >= 0):
@@ -581,6 +580,7 @@ class PanelMethodPlanner:
             if not np.any(asked):
                 return np.zeros(len(u), dtype=bool)
             return self._detours(u, solved, asked, self._local_without(asked, blocking))
+        keep = np.setdiff1d(np.arange(len(bodies)), blocking)
         if cfg.solver == "local" and np.any(asked):
             near, radii = self._near_exactly(snap, solved, [bodies[b] for b in blocking])
             asked &= near
