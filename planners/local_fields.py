@@ -1,10 +1,11 @@
 """Approximate batched fields for very many robots: nearest robots exactly, far ones as multipoles.
 
-Robot k's field keeps the obstacles and its nearest robots as one panel system (the obstacle
-block eliminated once for all fields, panel blocks shared between fields), the robots nearest
-its goal as panels each solved on its own, and every other robot body as the far field of its
-isolated solution, summed over square cells (one-level multipoles). The push ``a`` comes from
-the global flux budget, so the convergence condition of the whole field holds (spec §4).
+Robot k's field keeps the obstacles, the robots stuck to them and its nearest robots as one
+panel system (the obstacle block eliminated once for all fields, panel blocks shared between
+fields), the robots nearest its goal as panels each solved on its own, and every other robot
+body as the far field of its isolated solution, summed over square cells (one-level
+multipoles). The push ``a`` comes from the global flux budget, so the convergence condition of
+the whole field holds (spec §4).
 World frame, metres, seconds; matrices in single precision, solves in double.
 """
 
@@ -15,6 +16,8 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.sparse
+import scipy.sparse.csgraph
 import scipy.spatial
 
 from panelnav.planners.fields import (
@@ -23,7 +26,13 @@ from panelnav.planners.fields import (
     _free_velocity_batch,
     _no_panel_batch,
 )
-from panelnav.planners.geometry import polygon_panels, split_segments, vertex_means
+from panelnav.planners.geometry import (
+    bounding_boxes,
+    polygon_pair_distances,
+    polygon_panels,
+    split_segments,
+    vertex_means,
+)
 from panelnav.planners.panel import (
     TWO_PI,
     budget_terms,
@@ -37,6 +46,10 @@ BODIES_PER_CELL = 4.0
 """Mean number of robot bodies per far-field cell."""
 
 KERNEL_CHUNK = 1 << 16
+
+ANCHOR_GAP = 0.2
+"""Gap below which a robot body joins the obstacle block, in units of its bounding-box
+diagonal (:func:`_anchored_bodies`)."""
 """Matrix entries computed per pass of the single-precision influence kernel (fits in cache)."""
 
 # ---------------------------------------------------------------------------------------------
@@ -176,7 +189,8 @@ def _nearest_other_bodies(
     """(n, count) the ``count`` candidate bodies nearest to each point, excluding ``own[k]``
     and the ``dropped`` bodies; -1 where there are fewer. ``tree`` holds the candidates'
     centres."""
-    available = len(candidates) - 1 - int(np.isin(candidates, dropped).sum())
+    available = len(candidates) - int(np.isin(candidates, dropped).sum())
+    available -= int(np.isin(own, candidates).all())
     count = min(count, max(available, 0))
     if count <= 0 or tree is None:
         return np.full((len(points), 1), -1)
@@ -190,9 +204,47 @@ def _nearest_other_bodies(
     return np.where(np.take_along_axis(skip, order, axis=1)[:, :count], -1, chosen)
 
 
-def _robot_body_tree(problem: FieldProblem) -> tuple[np.ndarray, scipy.spatial.cKDTree | None]:
-    """The robot bodies and a k-d tree of their mean vertices (None without robot bodies)."""
-    robot_bodies = np.flatnonzero(problem.body_robot >= 0)
+def _anchored_bodies(problem: FieldProblem) -> np.ndarray:
+    """(B,) robot bodies joined to an obstacle by a chain of bodies that overlap or lie
+    within :data:`ANCHOR_GAP` body sizes of each other.
+
+    The local solver keeps them in the obstacle block of every field: a multipole cannot
+    stand for a body whose neighbour's panels lie inside it or right next to it."""
+    pieces = problem.pieces
+    count = len(problem.bodies)
+    robot = problem.body_robot >= 0
+    if robot.all() or not robot.any():
+        return np.zeros(count, dtype=bool)
+    first = [pieces.body_index[pieces.cover_piece]]
+    second = [pieces.cover_body]
+    boxes = bounding_boxes(problem.bodies)
+    size = np.hypot(boxes[:, 2] - boxes[:, 0], boxes[:, 3] - boxes[:, 1])
+    margin = ANCHOR_GAP * size
+    robots, obstacles = np.flatnonzero(robot), np.flatnonzero(~robot)
+    lower = boxes[robots, None, :2] - margin[robots, None, None]
+    upper = boxes[robots, None, 2:] + margin[robots, None, None]
+    meet = np.all(
+        (lower <= boxes[None, obstacles, 2:]) & (boxes[None, obstacles, :2] <= upper), axis=-1
+    )
+    rows, cols = np.nonzero(meet)
+    pairs = np.column_stack([robots[rows], obstacles[cols]])
+    close = polygon_pair_distances(problem.bodies, pairs) < margin[pairs[:, 0]]
+    first.append(pairs[close, 0])
+    second.append(pairs[close, 1])
+    graph = scipy.sparse.coo_matrix(
+        (np.ones(sum(len(x) for x in first)), (np.concatenate(first), np.concatenate(second))),
+        shape=(count, count),
+    )
+    _, label = scipy.sparse.csgraph.connected_components(graph, directed=False)
+    return robot & np.isin(label, label[~robot])
+
+
+def _robot_body_tree(
+    problem: FieldProblem, anchored: np.ndarray
+) -> tuple[np.ndarray, scipy.spatial.cKDTree | None]:
+    """The robot bodies not ``anchored`` (:func:`_anchored_bodies`) and a k-d tree of their
+    mean vertices (None without such bodies)."""
+    robot_bodies = np.flatnonzero((problem.body_robot >= 0) & ~anchored)
     centres = vertex_means([problem.bodies[b] for b in robot_bodies])
     return robot_bodies, scipy.spatial.cKDTree(centres) if len(robot_bodies) else None
 
@@ -228,15 +280,17 @@ class _PanelTable:
     normals: np.ndarray  # (p, 2) outward unit normals
     lengths: np.ndarray  # (p,) metres
     piece: np.ndarray  # (p,) piece each panel lies on
+    body: np.ndarray  # (p,) body each panel belongs to
     hidden: np.ndarray  # (p,) covered by an obstacle body: in no field
     slots: np.ndarray  # (B, w) panels of each body, -1 past its last
-    obstacle: np.ndarray  # (m_o,) panels of obstacle bodies not covered by an obstacle
+    obstacle: np.ndarray  # (m_o,) block panels (obstacle and anchored bodies) not hidden
     cover_offset: np.ndarray  # (pieces + 1,) CSR offsets of each piece's robot coverers
     cover_robot: np.ndarray  # robot bodies covering each piece (CSR values)
 
 
-def _panel_table(problem: FieldProblem) -> _PanelTable:
-    """Split every piece into panels and index them per body and per covering robot body."""
+def _panel_table(problem: FieldProblem, anchored: np.ndarray) -> _PanelTable:
+    """Split every piece into panels and index them per body and per covering robot body;
+    the obstacle block takes the panels of the obstacles and of the ``anchored`` bodies."""
     pieces = problem.pieces
     starts, ends, parent = split_segments(pieces.starts, pieces.ends, problem.max_panel_length)
     delta = ends - starts
@@ -264,9 +318,10 @@ def _panel_table(problem: FieldProblem) -> _PanelTable:
         normals=normals,
         lengths=lengths,
         piece=parent,
+        body=body,
         hidden=hidden,
         slots=slots,
-        obstacle=np.flatnonzero(is_obstacle[body] & ~hidden),
+        obstacle=np.flatnonzero((is_obstacle | anchored)[body] & ~hidden),
         cover_offset=offset,
         cover_robot=pieces.cover_body[by_robot],
     )
@@ -567,7 +622,7 @@ class _Obstacles:
     special_inverse: np.ndarray  # (s, m_o, m_o)
     rows: np.ndarray  # (p + 1, m_o) J entries of each panel's control point on obstacle panels
     cols: np.ndarray  # (p + 1, m_o) J entries of obstacle control points on each panel
-    reduced: np.ndarray  # (p + 1, m_o) rows @ inverse
+    reduced: np.ndarray | None  # (p + 1, m_o) rows @ inverse; None: formed when asked
     body_cols: np.ndarray  # (B, w, m_o) J of obstacle control points on each body's own panels
     # (the four tables in single precision)
 
@@ -578,7 +633,10 @@ class _Obstacles:
 
     def reduced_rows(self, robots: np.ndarray, index: np.ndarray) -> np.ndarray:
         """(c, W, m_o) ``J_{group, obstacles} · O_k⁻¹`` for fields ``robots``, panels ``index``."""
-        out = self.reduced[index]
+        if self.reduced is None:
+            out = self.rows[index] @ self.inverse.astype(np.float32)
+        else:
+            out = self.reduced[index]
         special = self.special[robots]
         which = np.flatnonzero(special >= 0)
         if len(which):
@@ -602,18 +660,62 @@ class _ObstacleBlock:
 
     index: np.ndarray  # (m_o,) panel ids
     matrix: np.ndarray  # (m_o, m_o) J of the obstacle panels
-    inverse: np.ndarray  # (m_o, m_o) its inverse
+    base: np.ndarray  # (m_o,) panels on the union boundary with every anchored body present
+    inverse: np.ndarray  # (m_o, m_o) inverse of the ``base`` panels' block, zero elsewhere
     rows: np.ndarray  # (p + 1, m_o) J entries of each panel's control point on obstacle panels
     cols: np.ndarray  # (p + 1, m_o) J entries of obstacle control points on each panel
     reduced: np.ndarray  # (p + 1, m_o) rows @ inverse
     body_cols: np.ndarray  # (B, w, m_o) J of obstacle control points on each body's own panels
 
 
+def _masked_inverse(matrix: np.ndarray, keep: np.ndarray) -> np.ndarray:
+    """(..., m, m) inverse of the block of ``matrix`` (m, m) on the panels ``keep`` (..., m),
+    zero on the other rows and columns."""
+    pair = keep[..., :, None] & keep[..., None, :]
+    eye = np.eye(len(matrix), dtype=bool)
+    return np.where(pair, np.linalg.inv(np.where(pair, matrix, eye)), 0.0)
+
+
+def _visible_block_panels(
+    table: _PanelTable,
+    index: np.ndarray,
+    anchored: np.ndarray,
+    own: np.ndarray,
+    exact: np.ndarray,
+    dropped: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Block panels ``index`` on the union boundary: ``(base (m_o,), visible (n, m_o))``.
+
+    ``base``: with every anchored body present but the ``dropped`` ones. ``visible``: in each
+    field, whose own body ``own`` (n,) is absent and whose exact bodies ``exact`` (n, e) are
+    present; a panel is hidden there when it belongs to an absent body or lies inside a
+    present one.
+    """
+    owner = table.body[index]
+    base = ~np.isin(owner, dropped)
+    own_panel = np.where(anchored[owner], owner, -2)
+    visible = base[None, :] & (own[:, None] != own_panel[None, :])
+    piece = table.piece[index]
+    offset = table.cover_offset
+    for j in np.flatnonzero(offset[piece + 1] > offset[piece]):
+        coverers = table.cover_robot[offset[piece[j]] : offset[piece[j] + 1]]
+        coverers = coverers[~np.isin(coverers, dropped)]
+        fixed = coverers[anchored[coverers]]
+        loose = coverers[~anchored[coverers]]
+        if len(fixed):
+            base[j] = False
+            visible[:, j] &= (own == fixed[0]) & (len(fixed) == 1)
+        if len(loose):
+            visible[:, j] &= ~np.isin(exact, loose).any(axis=1)
+    return base, visible
+
+
 def _obstacle_block(
-    table: _PanelTable, shapes: _Shapes, plain: tuple[np.ndarray, int]
+    table: _PanelTable, shapes: _Shapes, plain: tuple[np.ndarray, int], anchored: np.ndarray
 ) -> _ObstacleBlock:
-    """The obstacle block, its inverse and its couplings to every panel and to every body's
-    own panels (``plain``: :func:`_plain_bodies`)."""
+    """The obstacle block (the obstacles and the ``anchored`` robot bodies), its inverse with
+    every anchored body present and its couplings to every panel and to every body's own
+    panels (``plain``: :func:`_plain_bodies`)."""
     index = table.obstacle
     m_o = len(index)
     p = len(table.lengths)
@@ -623,10 +725,19 @@ def _obstacle_block(
         empty = np.zeros((p + 1, 0), dtype=f32)
         square = np.zeros((0, 0))
         return _ObstacleBlock(
-            index, square, square, empty, empty, empty, np.zeros((n_bodies, width, 0), dtype=f32)
+            index,
+            square,
+            np.zeros(0, dtype=bool),
+            square,
+            empty,
+            empty,
+            empty,
+            np.zeros((n_bodies, width, 0), dtype=f32),
         )
     matrix = influence_matrices(table.starts[index][None], table.ends[index][None])[0]
-    inverse = np.linalg.inv(matrix)
+    none = np.zeros(0, dtype=int)
+    base, _ = _visible_block_panels(table, index, anchored, none, none[:, None], none)
+    inverse = _masked_inverse(matrix, base)
     o_mids, o_normals = table.mids[index], table.normals[index]
     rows = np.zeros((p + 1, m_o))
     o_starts, o_ends = table.starts[index], table.ends[index]
@@ -650,6 +761,7 @@ def _obstacle_block(
     return _ObstacleBlock(
         index,
         matrix,
+        base,
         inverse,
         rows.astype(f32),
         cols.astype(f32),
@@ -658,37 +770,41 @@ def _obstacle_block(
     )
 
 
-def _obstacles(block: _ObstacleBlock, table: _PanelTable, exact: np.ndarray) -> _Obstacles:
-    """The obstacle panels of every field: those not covered by one of its exact bodies
-    ``exact`` (n, e), with the obstacle block's inverse for the fields that see them all and
-    an inverse of their own for the others."""
+def _obstacles(
+    block: _ObstacleBlock,
+    table: _PanelTable,
+    anchored: np.ndarray,
+    own: np.ndarray,
+    exact: np.ndarray,
+    dropped: np.ndarray,
+) -> _Obstacles:
+    """The block panels of every field (:func:`_visible_block_panels`: own body ``own``
+    (n,), exact bodies ``exact`` (n, e), ``dropped`` bodies absent), with one inverse of the
+    block shared by the fields that see the common panels and an inverse of their own for
+    the others."""
     n = len(exact)
     index = block.index
     m_o = len(index)
-    visible = np.ones((n, m_o), dtype=bool)
-    piece = table.piece[index]
-    for j in np.flatnonzero(table.cover_offset[piece + 1] > table.cover_offset[piece]):
-        coverers = table.cover_robot[
-            table.cover_offset[piece[j]] : table.cover_offset[piece[j] + 1]
-        ]
-        visible[:, j] = ~np.isin(exact, coverers).any(axis=1)
-    special_rows = np.flatnonzero(~visible.all(axis=1)) if m_o else np.zeros(0, dtype=int)
+    base, visible = _visible_block_panels(table, index, anchored, own, exact, dropped)
+    inverse, reduced = block.inverse, block.reduced
+    if not np.array_equal(base, block.base):
+        # Formed only for the panels the fields use (few fields are solved this way).
+        inverse, reduced = _masked_inverse(block.matrix, base), None
+    special_rows = np.flatnonzero((visible != base).any(axis=1))
     special = np.full(n, -1)
     special[special_rows] = np.arange(len(special_rows))
-    keep = visible[special_rows]
-    pair = keep[:, :, None] & keep[:, None, :]
-    eye = np.eye(m_o, dtype=bool)[None]
-    masked = np.where(pair, block.matrix[None], np.where(eye, 1.0, 0.0))
-    special_inverse = np.where(pair, np.linalg.inv(masked), 0.0) if len(special_rows) else masked
+    special_inverse = np.zeros((0, m_o, m_o))
+    if len(special_rows):
+        special_inverse = _masked_inverse(block.matrix, visible[special_rows])
     return _Obstacles(
         index,
         visible,
-        block.inverse,
+        inverse,
         special,
         special_inverse,
         block.rows,
         block.cols,
-        block.reduced,
+        reduced,
         block.body_cols,
     )
 
@@ -822,12 +938,19 @@ class _FarField:
     dw0: np.ndarray  # (n,) its derivative d/dz, 1/s
     w1: np.ndarray  # (n,) complex velocity per unit a, m
     dw1: np.ndarray  # (n,) its derivative, dimensionless
+    sink_w0: np.ndarray  # (n,) the goal sink's part of w0 (the dipoles in its stream), m/s
+    sink_dw0: np.ndarray  # (n,) its derivative, 1/s
 
     def plus(self, w0: np.ndarray, dw0: np.ndarray, w1: np.ndarray, dw1: np.ndarray) -> _FarField:
         """The far field with more terms added to the velocities (budget sums unchanged)."""
-        return _FarField(
-            self.lkw, self.lkl, self.w0 + w0, self.dw0 + dw0, self.w1 + w1, self.dw1 + dw1
+        return dataclasses.replace(
+            self, w0=self.w0 + w0, dw0=self.dw0 + dw0, w1=self.w1 + w1, dw1=self.dw1 + dw1
         )
+
+    def sink_only(self) -> _FarField:
+        """The goal sink's part alone (budget sums unchanged)."""
+        zero = np.zeros_like(self.w1)
+        return dataclasses.replace(self, w0=self.sink_w0, dw0=self.sink_dw0, w1=zero, dw1=zero)
 
 
 @dataclass(frozen=True)
@@ -1016,16 +1139,19 @@ class _FarBodies:
         return bool(np.any(np.abs(self.mu) > 1e-12 * scale))
 
 
-def _far_bodies(problem: FieldProblem, response: _IsolatedResponse) -> _FarBodies:
-    """Complex far-field coefficients of the robot bodies, with the collective push stream
-    ``f`` at each: the outflow per unit a of every other body's source ``-a κ``."""
-    robot = problem.body_robot >= 0
+def _far_bodies(response: _IsolatedResponse, robot: np.ndarray) -> _FarBodies:
+    """Complex far-field coefficients of the bodies ``robot`` (B,) (the loose robot bodies),
+    with the collective push stream ``f`` at each: the outflow per unit a of every other
+    body's source ``-a κ``."""
     centres = response.centres[:, 0] + 1j * response.centres[:, 1]
     d = response.dipole_w
     dip_a = 0.5 * ((d[:, 0, 0] + d[:, 1, 1]) + 1j * (d[:, 1, 0] - d[:, 0, 1]))
     dip_b = 0.5 * ((d[:, 0, 0] - d[:, 1, 1]) + 1j * (d[:, 1, 0] + d[:, 0, 1]))
     kappa = response.kappa
     far = centres[robot]
+    if len(far) == 0:
+        none = np.zeros(0, dtype=complex)
+        return _FarBodies(none, np.zeros(0), none, none, none, none)
     grid = _grid(far, far[:0])
     moments = _moments(grid, far, kappa[robot][:, None] + 0j, np.zeros((len(far), 1)))
     conj_f = _local_expansions(grid, moments, far)[0][:, 0]
@@ -1045,17 +1171,20 @@ def _far_bodies(problem: FieldProblem, response: _IsolatedResponse) -> _FarBodie
     return _FarBodies(far, kappa[robot], mu, dip_a[robot], dip_b[robot], push)
 
 
-def _without_push_of(bodies: _FarBodies, problem: FieldProblem, dropped: np.ndarray) -> _FarBodies:
-    """``bodies`` with the sources of the ``dropped`` robot bodies taken out of every other
-    body's push stream ``f`` (:func:`_far_bodies`)."""
-    if len(dropped) == 0:
+def _without_push_of(
+    bodies: _FarBodies, response: _IsolatedResponse, robot: np.ndarray, dropped: np.ndarray
+) -> _FarBodies:
+    """``bodies`` (:func:`_far_bodies` of the bodies ``robot``) with the sources of the
+    ``dropped`` bodies taken out of every other body's push stream ``f``."""
+    if len(dropped) == 0 or len(bodies.centres) == 0:
         return bodies
-    robot_index = np.cumsum(problem.body_robot >= 0) - 1
-    gone = robot_index[dropped]
-    offset = bodies.centres[:, None] - bodies.centres[None, gone]
-    offset[gone, np.arange(len(gone))] = 1.0  # a body's own source does not push it
-    weight = np.where(np.arange(len(bodies.centres))[:, None] == gone[None, :], 0.0, 1.0)
-    conj_df = -(weight * _reciprocal(offset.real, offset.imag)) @ bodies.kappa[gone]
+    gone = response.centres[dropped, 0] + 1j * response.centres[dropped, 1]
+    own = np.where(robot[dropped], np.cumsum(robot)[dropped] - 1, -1)
+    offset = bodies.centres[:, None] - gone[None, :]
+    itself = np.arange(len(bodies.centres))[:, None] == own[None, :]
+    offset[itself] = 1.0  # a body's own source does not push it
+    inverse = np.where(itself, 0.0, _reciprocal(offset.real, offset.imag))
+    conj_df = -inverse @ response.kappa[dropped]
     df = np.conj(conj_df) / TWO_PI
     push = bodies.dip_push + bodies.dip_a * df + bodies.dip_b * np.conj(df)
     return dataclasses.replace(bodies, dip_push=push)
@@ -1091,7 +1220,8 @@ def _pair_sums(
     """Far-field terms of bodies ``index`` (T, M) summed pair by pair at the targets, with
     weights ``fixed`` (T, M) on the parts that do not depend on the goal (uniform stream and
     push; None: leave them out) and ``sink`` (T, M) on the goal sink's part: complex ``(w0,
-    dw0, w1, dw1)`` and the real sink part of ``Σ μ·w``. Single precision, in row chunks."""
+    dw0, w1, dw1)``, the real sink part of ``Σ μ·w`` and the sink's part of ``(w0, dw0)``.
+    Single precision, in row chunks."""
     parts = [
         _pair_sums_rows(
             bodies, index[k], None if fixed is None else fixed[k], sink[k], targets.rows(k)
@@ -1122,31 +1252,42 @@ def _pair_sums_rows(
     gx[at_goal] = 1.0
     sink = np.conj(_reciprocal(gx, gy, c64))
     sink *= (f32(targets.sink_scale) * sink_weight * ~at_goal).astype(f32)
+    dip_a, dip_b = bodies.dip_a[index].astype(c64), bodies.dip_b[index].astype(c64)
+    dipole = dip_a * sink
+    dipole += dip_b * np.conj(sink)
+    dipole *= t2
+    sink_w0 = -dipole.sum(axis=1) / TWO_PI
+    sink_dw0 = 2.0 * np.einsum("km,km->k", dipole, t) / TWO_PI
+    columns = [sink_w0, sink_dw0]
     w = sink
     if fixed is not None:
-        w = w + (targets.stream[:, None] * fixed).astype(c64)
-    dipole = bodies.dip_a[index].astype(c64) * w
-    dipole += bodies.dip_b[index].astype(c64) * np.conj(w)
-    dipole *= t2
-    columns = [-dipole.sum(axis=1) / TWO_PI, 2.0 * np.einsum("km,km->k", dipole, t) / TWO_PI]
-    if fixed is not None:
+        w = (targets.stream[:, None] * fixed).astype(c64)
+        dipole = dip_a * w
+        dipole += dip_b * np.conj(w)
+        dipole *= t2
+        columns[0] = columns[0] - dipole.sum(axis=1) / TWO_PI
+        columns[1] = columns[1] + 2.0 * np.einsum("km,km->k", dipole, t) / TWO_PI
         kappa = (bodies.kappa[index] * fixed).astype(f32)
         push = (bodies.dip_push[index] * fixed).astype(c64) * t
         source = push - kappa
         columns.append(np.einsum("km,km->k", source, t) / TWO_PI)
         columns.append(np.einsum("km,km->k", kappa - 2.0 * push, t2) / TWO_PI)
+        w = w + sink
     else:
         zero = np.zeros(len(index), dtype=c64)
         columns += [zero, zero]
-    w0, dw0, w1, dw1 = (x.astype(complex) for x in columns)
+    w0, dw0, w1, dw1, sink_w0, sink_dw0 = (x.astype(complex) for x in (*columns, sink_w0, sink_dw0))
     mu_sink = np.zeros(len(index))
     if bodies.has_mu:
         mu = bodies.mu[index].astype(c64)
         mu_w = (np.conj(mu) * w).real
         w0 = w0 - np.einsum("km,km->k", mu_w, t) / TWO_PI
         dw0 = dw0 + np.einsum("km,km->k", mu_w, t2) / TWO_PI
-        mu_sink = (np.conj(mu) * sink).real.sum(axis=1).astype(float)
-    return w0, dw0, w1, dw1, mu_sink
+        mu_s = (np.conj(mu) * sink).real
+        sink_w0 = sink_w0 - np.einsum("km,km->k", mu_s, t) / TWO_PI
+        sink_dw0 = sink_dw0 + np.einsum("km,km->k", mu_s, t2) / TWO_PI
+        mu_sink = mu_s.sum(axis=1).astype(float)
+    return w0, dw0, w1, dw1, mu_sink, sink_w0, sink_dw0
 
 
 def _sink_cells(
@@ -1203,8 +1344,9 @@ def _counted_terms(
     """What the cell sums of :func:`_far_field` counted for bodies ``index`` (T, e): the goal-
     free parts where ``fixed`` (T, e) (:func:`_local_expansions`) and the sink part where
     ``sink`` (:func:`_sink_cells`), each body as the cells see it (its moments about its cell
-    centre, the sink's stream at the cell centre). Returns ``(w0, dw0, w1, dw1, lkw_sink)``
-    (T,), so that subtracting them removes the bodies exactly."""
+    centre, the sink's stream at the cell centre). Returns ``(w0, dw0, w1, dw1, lkw_sink,
+    sink_w0)`` (T,), so that subtracting them removes the bodies exactly (``sink_w0``: the
+    sink's part of ``w0``)."""
     p = MULTIPOLE_ORDER
     centre = grid.centres[grid.active_of[grid.body_cell[index]]]  # (T, e) cell centres
     delta = bodies.centres[index] - centre
@@ -1252,9 +1394,9 @@ def _counted_terms(
         )
     dipole = stream_at * moment(2, 0) + np.conj(stream_at) * moment(2, 1)
     source = stream_at * moment(1, 0) + np.conj(stream_at) * moment(1, 1)
-    w0 = w0 - ((dipole * t + source) * t).sum(axis=1) / TWO_PI
+    sink_w0 = -((dipole * t + source) * t).sum(axis=1) / TWO_PI
     lkw_sink = (np.conj(2.0 * moment(1, 1)) * stream_at).real.sum(axis=1)
-    return w0, dw0, w1, dw1, lkw_sink
+    return w0 + sink_w0, dw0, w1, dw1, lkw_sink, sink_w0
 
 
 def _far_field(problem: FieldProblem, bodies: _FarBodies, excluded: np.ndarray) -> _FarField:
@@ -1333,13 +1475,15 @@ def _far_field(problem: FieldProblem, bodies: _FarBodies, excluded: np.ndarray) 
     w1 = w1 + near_terms[2] - counted[2]
     dw1 = dw1 + near_terms[3] - counted[3]
     lkw_sink = lkw_sink + near_terms[4] + goal_terms[4] - counted[4]
+    sink_w0 = sink_w0 + near_terms[5] + goal_terms[5] - counted[5]
+    sink_dw0 = near_terms[6] + goal_terms[6]
     # Budget sums over the far bodies, exact.
     taken = excluded >= 0  # the near and goal sets are disjoint and leave out the own body
     safe = np.maximum(excluded, 0)
     far_lkl = bodies.kappa.sum() - np.where(taken, bodies.kappa[safe], 0.0).sum(axis=1)
     far_mu = bodies.mu.sum() - np.where(taken, bodies.mu[safe], 0.0).sum(axis=1)
     far_lkw = (np.conj(far_mu) * stream).real + lkw_sink
-    return _FarField(far_lkw, far_lkl, w0, dw0, w1, dw1)
+    return _FarField(far_lkw, far_lkl, w0, dw0, w1, dw1, sink_w0, sink_dw0)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -1354,6 +1498,10 @@ class LocalSetup:
 
     bodies: tuple[np.ndarray, ...]
     """The bodies it was computed for (the problem's, by identity)."""
+    anchored: np.ndarray
+    """(B,) robot bodies kept in the obstacle block (:func:`_anchored_bodies`)."""
+    loose: np.ndarray
+    """(B,) the other robot bodies: exact or far field, field by field."""
     table: _PanelTable
     response: _IsolatedResponse
     shapes: _Shapes
@@ -1365,20 +1513,22 @@ class LocalSetup:
 
 def local_setup(problem: FieldProblem) -> LocalSetup:
     """The field-independent part of :func:`solve_fields_local` for ``problem``'s bodies."""
-    table = _panel_table(problem)
+    anchored = _anchored_bodies(problem)
+    loose = (problem.body_robot >= 0) & ~anchored
+    table = _panel_table(problem, anchored)
     response, shapes = _isolated_responses(problem.bodies, problem.max_panel_length)
-    far_bodies = _far_bodies(problem, response)
     plain = _plain_bodies(problem, table)
-    block = _obstacle_block(table, shapes, plain)
     return LocalSetup(
         problem.bodies,
+        anchored,
+        loose,
         table,
         response,
         shapes,
-        far_bodies,
+        _far_bodies(response, loose),
         plain,
-        block,
-        _robot_body_tree(problem),
+        _obstacle_block(table, shapes, plain, anchored),
+        _robot_body_tree(problem, anchored),
     )
 
 
@@ -1400,6 +1550,31 @@ def exact_sets(
     return _exact_sets(problem, neighbours, goal_neighbours, none, setup.robot_tree)
 
 
+def within_reach(
+    problem: FieldProblem,
+    setup: LocalSetup,
+    exact: tuple[np.ndarray, np.ndarray],
+    bodies: np.ndarray,
+) -> np.ndarray:
+    """(n,) fields in which one of ``bodies`` lies no farther from the robot than its
+    farthest near body, or from the goal than its farthest goal body: the fields whose exact
+    part reaches that far (``exact``: :func:`exact_sets`; ``setup``: :func:`local_setup`)."""
+    _check_setup(problem, setup)
+    centres = setup.response.centres
+    targets = centres[np.asarray(bodies, dtype=int)]
+
+    def reaches(points: np.ndarray, sets: np.ndarray) -> np.ndarray:
+        offset = centres[np.maximum(sets, 0)] - points[:, None, :]
+        radius = np.where(sets >= 0, np.hypot(offset[..., 0], offset[..., 1]), 0.0).max(
+            axis=1, initial=0.0
+        )
+        away = targets[None, :, :] - points[:, None, :]
+        return (np.hypot(away[..., 0], away[..., 1]) <= radius[:, None]).any(axis=1)
+
+    near, goal = exact
+    return reaches(problem.positions, near) | reaches(problem.goals, goal)
+
+
 def solve_fields_local(
     problem: FieldProblem,
     neighbours: int = 8,
@@ -1415,13 +1590,17 @@ def solve_fields_local(
     What it approximates. Robot k's exact field (:func:`solve_fields_block`) has every other
     body as panels. Here:
 
-    - the obstacles and the ``neighbours`` robot bodies nearest robot k stay panels, solved
-      together (their union-boundary pieces not covered by another exactly kept body; the
-      obstacle block is eliminated by a Schur complement with one shared inverse);
-    - the ``goal_neighbours`` robot bodies nearest its goal stay panels but are solved each on
-      its own, in the field's stream evaluated at their control points (the sink's strongly
-      varying stream there is what matters); the near group and the obstacles see their field
-      (the near group linearised about the robot), they do not see the near group;
+    - the obstacles, with the robot bodies anchored to them (overlapping or within
+      :data:`ANCHOR_GAP` of one, directly or through other such bodies), are panels in every
+      field but their own robot's;
+    - the ``neighbours`` loose robot bodies nearest robot k stay panels, solved together with
+      the obstacle block (their union-boundary pieces not covered by another exactly kept
+      body; the obstacle block is eliminated by a Schur complement with one shared inverse);
+    - the ``goal_neighbours`` loose robot bodies nearest its goal stay panels but are solved
+      each on its own, in the field's stream evaluated at their control points (the sink's
+      strongly varying stream there is what matters); the near group and the obstacles see
+      their field (the near group linearised about the robot), they do not see the near
+      group;
     - every other robot body is the far field of its isolated solution: a source
       ``μ_b·w - a κ_b`` and a dipole ``D_b (w + a f_b)``, with ``w`` robot k's free stream at
       the body and ``f_b`` the outflow of all other bodies there; the sums run over square
@@ -1482,8 +1661,12 @@ def solve_fields_local(
     else:
         near, goal = (np.asarray(x, dtype=int) for x in exact)
     exact = np.concatenate([near, goal], axis=1)
-    far = _far(problem, _without_push_of(setup.far_bodies, problem, dropped), exact, dropped)
-    obstacles = _obstacles(setup.obstacle_block, table, exact)
+    far_bodies = _without_push_of(setup.far_bodies, setup.response, setup.loose, dropped)
+    excluded = _far_excluded(problem, setup.loose, exact, dropped)
+    far = _far(problem, far_bodies, excluded)
+    obstacles = _obstacles(
+        setup.obstacle_block, table, setup.anchored, problem.robot_body, exact, dropped
+    )
     # Bodies near the goal, each on its own; their field joins the far field of the near group.
     g_starts, g_ends, g_mask, g_lengths, g_solved = _goal_bodies(problem, shapes, goal, far)
     gw, gdw = _panel_velocity(g_starts, g_ends, g_mask, g_solved, problem.positions)
@@ -1493,7 +1676,12 @@ def solve_fields_local(
     o_mids = np.broadcast_to(table.mids[o_index], (n, len(o_index), 2))
     o_normals = np.broadcast_to(table.normals[o_index], (n, len(o_index), 2))
     o_lengths = np.where(obstacles.visible, table.lengths[o_index][None, :], 0.0)
-    obstacle_rhs = _stream_rhs(problem, o_mids, o_normals, o_lengths, far)
+    # The block spreads far from the robot: the goal-free far field there body by body, the
+    # goal sink's part linearised about the robot.
+    obstacle_rhs = _stream_rhs(problem, o_mids, o_normals, o_lengths, far.sink_only())
+    block_far = _block_far(problem, far_bodies, excluded, table.mids[o_index])
+    normals = table.normals[o_index][None, :, None, :]
+    obstacle_rhs += normals[..., 0] * block_far.real - normals[..., 1] * block_far.imag
     obstacle_rhs = np.where(obstacles.visible[..., None], obstacle_rhs, 0.0)
     if obstacles.count:
         g_cols = obstacles.body_cols[np.maximum(goal, 0)].reshape(n, -1, obstacles.count)
@@ -1631,20 +1819,60 @@ def _stream_rhs(
     return out
 
 
-def _far(
-    problem: FieldProblem, bodies: _FarBodies, exact: np.ndarray, dropped: np.ndarray
-) -> _FarField:
-    """The far field of every robot: all robot bodies but its own, its exact ones and the
-    ``dropped`` ones."""
+def _far_excluded(
+    problem: FieldProblem, loose: np.ndarray, exact: np.ndarray, dropped: np.ndarray
+) -> np.ndarray:
+    """(n, e) the far bodies (indices into the ``loose`` bodies, -1 padded) left out of each
+    field: its exact ones, its own and the ``dropped`` ones."""
     n = problem.n_fields
-    robot_bodies = np.flatnonzero(problem.body_robot >= 0)
-    if len(robot_bodies) == 0:
-        zero = np.zeros(n, dtype=complex)
-        return _FarField(np.zeros(n), np.zeros(n), zero, zero, zero, zero)
-    robot_index = np.full(len(problem.bodies), -1)
-    robot_index[robot_bodies] = np.arange(len(robot_bodies))
+    loose_index = np.full(len(problem.bodies), -1)
+    loose_index[loose] = np.arange(int(loose.sum()))
     excluded = np.concatenate(
         [exact, problem.robot_body[:, None], np.broadcast_to(dropped, (n, len(dropped)))], axis=1
     )
-    excluded = np.where(excluded >= 0, robot_index[np.maximum(excluded, 0)], -1)
+    return np.where(excluded >= 0, loose_index[np.maximum(excluded, 0)], -1)
+
+
+def _far(problem: FieldProblem, bodies: _FarBodies, excluded: np.ndarray) -> _FarField:
+    """The far field of every robot from the far ``bodies`` but the ``excluded`` ones."""
+    if len(bodies.centres) == 0:
+        zero = np.zeros(problem.n_fields, dtype=complex)
+        return _FarField(problem.positions[:, 0] * 0, problem.positions[:, 0] * 0, *[zero] * 6)
     return _far_field(problem, bodies, excluded)
+
+
+def _block_far(
+    problem: FieldProblem, bodies: _FarBodies, excluded: np.ndarray, points: np.ndarray
+) -> np.ndarray:
+    """(n, m_o) complex velocity ``u_x - i u_y`` of the goal-free parts of every field's far
+    field at the block's control points ``points`` (m_o, 2), body by body: ``(v0, v1)`` in the
+    last axis, the velocity being ``v0 - a v1`` (uniform-stream dipoles and sources, push
+    sources and dipoles; :func:`_pair_sums_rows`). The goal sink's part is left to the
+    linearisation about the robot.
+
+    The sums over all far bodies are formed once and each field's ``excluded`` bodies (n, e)
+    taken out, so the cost is O(F m_o + n e m_o) for F far bodies and m_o block panels.
+    """
+    n, count = problem.n_fields, len(bodies.centres)
+    m_o = len(points)
+    if count == 0 or m_o == 0:
+        return np.zeros((n, m_o, 2), dtype=complex)
+    z = points[:, 0] + 1j * points[:, 1]
+    t = 1.0 / (z[None, :] - bodies.centres[:, None])  # (F, m_o); no far body meets the block
+    t2 = t * t
+    table = np.zeros((count + 1, m_o, 3), dtype=complex)
+    table[:count, :, 0] = bodies.dip_a[:, None] * t2 + 0.5 * np.conj(bodies.mu)[:, None] * t
+    table[:count, :, 1] = bodies.dip_b[:, None] * t2 + 0.5 * bodies.mu[:, None] * t
+    table[:count, :, 2] = bodies.dip_push[:, None] * t2 - bodies.kappa[:, None] * t
+    valid = excluded >= 0
+    leave_out = scipy.sparse.csr_matrix(
+        (np.ones(int(valid.sum())), (np.nonzero(valid)[0], excluded[valid])), shape=(n, count + 1)
+    )
+    sums = table[:count].sum(axis=0)[None] - (leave_out @ table.reshape(count + 1, -1)).reshape(
+        n, m_o, 3
+    )
+    stream = (problem.uniform_speed * np.exp(1j * problem.alphas))[:, None]
+    out = np.empty((n, m_o, 2), dtype=complex)
+    out[..., 0] = -(stream * sums[..., 0] + np.conj(stream) * sums[..., 1]) / TWO_PI
+    out[..., 1] = sums[..., 2] / TWO_PI
+    return out

@@ -46,7 +46,12 @@ from panelnav.planners.geometry import (
     segments_clear_of_bodies,
     vertex_means,
 )
-from panelnav.planners.local_fields import exact_sets, local_setup, solve_fields_local
+from panelnav.planners.local_fields import (
+    exact_sets,
+    local_setup,
+    solve_fields_local,
+    within_reach,
+)
 from panelnav.planners.panel_config import PanelConfig
 from panelnav.planners.panel_factor import PanelFactor
 
@@ -573,10 +578,10 @@ class PanelMethodPlanner:
         asked = candidates[solved].copy()
         asked &= ~np.isin(solved, blocking_robots[blocking_robots >= 0])
         if cfg.solver == "local" and np.any(asked) and np.all(blocking_robots >= 0):
-            # Only robots that see a blocking body exactly can see the passage close (the far
-            # field cannot express it); their fields are solved again without those bodies.
-            near, goal = self.last_local[2]
-            asked &= np.isin(np.concatenate([near, goal], axis=1), blocking).any(axis=1)
+            # Blocking bodies are in every local field's obstacle block; the fields whose
+            # exact part reaches as far as one of them are solved again without them.
+            problem, setup, exact = self.last_local
+            asked &= within_reach(problem, setup, exact, blocking)
             if not np.any(asked):
                 return np.zeros(len(u), dtype=bool)
             return self._detours(u, solved, asked, self._local_without(asked, blocking))

@@ -181,6 +181,48 @@ def test_far_field_of_one_distant_robot_is_close_to_exact() -> None:
     np.testing.assert_allclose(approx.a_max, exact.a_max, rtol=1e-3)
 
 
+def _anchored_world(last_y: float = -1.0) -> WorldSnapshot:
+    """Robot 0 in the open; robot 1 overlaps the box, robot 2 overlaps robot 1, robot 3
+    touches the box and robot 4 stands just clear of it (at ``last_y``)."""
+    positions = np.array([(0.0, 0.0), (1.75, 0.05), (1.75, 0.4), (2.35, -0.4), (1.75, last_y)])
+    goals = np.array([(4.0, 0.3), (-2.0, 1.0), (-1.0, 3.0), (3.0, -3.0), (0.0, -3.0)])
+    return snapshot_of(positions, goals, np.zeros(5), static=(box(1.5, -0.6, 2.0, -0.2),))
+
+
+def _obstacle_gaps(problem: FieldProblem) -> np.ndarray:
+    obstacle = int(np.flatnonzero(problem.body_robot < 0)[0])
+    pairs = [(obstacle, b) for b in problem.robot_body]
+    return polygon_pair_distances(list(problem.bodies), pairs)
+
+
+def test_bodies_touching_an_obstacle_are_anchored_to_it() -> None:
+    problem = problem_of(_anchored_world())
+    gaps = _obstacle_gaps(problem)  # between the inflated bodies (0.45 x 0.40 m robots)
+    assert gaps[1] == gaps[3] == 0.0 and gaps[2] > 0.2 and 0.05 < gaps[4] < 0.1
+    setup = local_fields.local_setup(problem)
+    np.testing.assert_array_equal(
+        setup.anchored[problem.robot_body], [False, True, True, True, True]
+    )
+    np.testing.assert_array_equal(setup.loose[problem.robot_body], [True] + 4 * [False])
+    assert not setup.anchored[problem.body_robot < 0].any()
+    # 0.175 m clear: more than ANCHOR_GAP (0.2) times the body's 0.6 m diagonal.
+    apart = problem_of(_anchored_world(last_y=-1.1))
+    assert 0.15 < _obstacle_gaps(apart)[4] < 0.2
+    assert not local_fields.local_setup(apart).anchored[apart.robot_body[4]]
+
+
+def test_anchored_bodies_are_exact_in_every_field() -> None:
+    # One robot kept exactly per field: robot 0's field has no loose robot to keep, and the
+    # others keep robot 0; the robots stuck to the box are in every field's obstacle block
+    # (each anchored robot's own field with the box's panels it covered exposed again), so
+    # every field is the exact one.
+    problem = problem_of(_anchored_world())
+    near, _ = local_fields.exact_sets(problem, 1, 0, local_fields.local_setup(problem))
+    np.testing.assert_array_equal(near[:, 0], [-1] + 4 * [problem.robot_body[0]])
+    approx = solve_fields_local(problem, neighbours=1, goal_neighbours=0)
+    assert_same_fields(approx, solve_fields_block(problem))
+
+
 # -- degenerate inputs and invariances --------------------------------------------------------
 
 
@@ -268,12 +310,11 @@ def test_isolated_responses_are_shared_by_rotated_copies() -> None:
 def test_far_field_cells_match_pair_sums() -> None:
     rng = np.random.default_rng(10)
     problem = problem_of(random_layout(300, rng))
-    response, _ = local_fields._isolated_responses(problem.bodies, None)
-    bodies = local_fields._far_bodies(problem, response)
-    tree = local_fields._robot_body_tree(problem)
-    near, goal = local_fields._exact_sets(problem, 8, 4, np.zeros(0, dtype=int), tree)
+    setup = local_fields.local_setup(problem)
+    bodies = setup.far_bodies
+    near, goal = local_fields.exact_sets(problem, 8, 4, setup)
     robot_index = np.full(len(problem.bodies), -1)
-    robot_index[problem.body_robot >= 0] = np.arange(len(bodies.centres))
+    robot_index[setup.loose] = np.arange(len(bodies.centres))
     excluded = np.concatenate([near, goal, problem.robot_body[:, None]], axis=1)
     excluded = np.where(excluded >= 0, robot_index[np.maximum(excluded, 0)], -1)
     cells = local_fields._far_field(problem, bodies, excluded)
@@ -289,7 +330,11 @@ def test_far_field_cells_match_pair_sums() -> None:
         -problem.goal_strength / (2 * math.pi),
     )
     index = np.broadcast_to(np.arange(count), (n, count))
-    w0, _, w1, _, _ = local_fields._pair_sums(bodies, index, weight, weight, targets)
+    w0, _, w1, _, _, sink_w0, _ = local_fields._pair_sums(bodies, index, weight, weight, targets)
+    # The sink's part alone is what the sums without the goal-free parts give.
+    alone = local_fields._pair_sums(bodies, index, None, weight, targets)
+    np.testing.assert_allclose(sink_w0, alone[0], rtol=1e-5, atol=1e-6 * np.abs(sink_w0).max())
+    assert np.median(np.abs(cells.sink_w0 - sink_w0)) < 0.1 * np.median(np.abs(sink_w0))
     # The a-independent part: far cells take the sink's stream at the cell centre (measured:
     # median error 5 % of the median, max 5 % of the largest); the push part is a plain
     # multipole sum (measured: below 1 %).
