@@ -10,8 +10,10 @@ robots 0.20 × 0.15 m with random headings, robust configuration. For every size
 - ``naive``: a dense LU per robot on the same fields (skipped above ``--naive-max``);
 - ``local``: a full cycle with the neighbour + far-field approximation.
 
-It also reports the approximation's direction error against the exact field. BLAS runs on one
-thread. Times are the minimum over ``--repeats`` runs; nothing is asserted (machine dependent).
+It also reports the approximation's direction error against the exact field, over the fields
+the planner follows and over those whose goal is not against another body
+(:func:`goal_against_body`). BLAS runs on one thread. Times are the minimum over ``--repeats``
+runs; nothing is asserted (machine dependent).
 """
 
 from __future__ import annotations
@@ -35,6 +37,7 @@ import numpy as np  # noqa: E402
 
 from panelnav.envs.snapshot import WorldSnapshot, rectangle_corners  # noqa: E402
 from panelnav.planners.multi import (  # noqa: E402
+    FieldBatch,
     FieldProblem,
     PanelConfig,
     PanelMethodPlanner,
@@ -186,6 +189,19 @@ def usable_fields(problem: FieldProblem, a_max: np.ndarray) -> np.ndarray:
     return (a_max > 0) & ~inside & ~covered
 
 
+def goal_against_body(problem: FieldProblem, batch: FieldBatch) -> np.ndarray:
+    """(n_p,) fields whose bodies' net response to the free flow outweighs the goal sink,
+    ``|Lᵀ K W| > g``: the goal lies against another body, whose nearest panels see the sink's
+    singular stream, and the discrete field there is dominated by that (net sources of several
+    m²/s on bodies a metre or two from the goal). Recovered from the batch's budget terms:
+    ``Lᵀ K L' = (Ω + g) / (a_max - a)``, ``Lᵀ K W = a_max Lᵀ K L' - g``."""
+    g = problem.goal_strength
+    with np.errstate(divide="ignore", invalid="ignore"):
+        lkl = (batch.total_source_strength + g) / (batch.a_max - batch.a)
+        lkw = batch.a_max * lkl - g
+    return np.isfinite(lkw) & (np.abs(lkw) > g)
+
+
 def _thread_note() -> str:
     with contextlib.suppress(ImportError):
         import threadpoolctl  # type: ignore[import-not-found]
@@ -260,7 +276,7 @@ def main(argv: list[str] | None = None) -> None:
     print("naive skipped for the approximation-only sizes: the exact solve is not run there")
 
     # Direction error of the approximation against the exact field.
-    errors, usable, absolute = [], [], []
+    errors, usable, absolute, against = [], [], [], []
     for layout in range(args.error_layouts):
         rng = np.random.default_rng([args.seed, args.error_size, layout + 1])
         snapshot = random_layout(args.error_size, rng)
@@ -270,8 +286,10 @@ def main(argv: list[str] | None = None) -> None:
         errors.append(batch_velocity_direction_error_deg(reference, approx))
         absolute.append(np.hypot(*(approx.velocity - reference.velocity).T))
         usable.append(usable_fields(problem, reference.a_max))
+        against.append(goal_against_body(problem, reference))
     error = np.concatenate(errors)
     mask = np.concatenate(usable)
+    clear = mask & ~np.concatenate(against)
     speed_error = np.concatenate(absolute)[mask] / exact.config.uniform_speed
     print(
         f"\napproximation direction error at {args.error_size} robots, "
@@ -280,6 +298,7 @@ def main(argv: list[str] | None = None) -> None:
     )
     for label, values in (
         ("fields followed (a_max>0, goal free)", error[mask]),
+        ("  of which goal not against a body", error[clear]),
         ("all fields", error),
     ):
         print(

@@ -146,13 +146,14 @@ class _RemovedBlockSolver:
         self.border_rows = border_rows
         z = self.kept_inverse(border_cols.T, exposed_owner)  # (e, m)
         self.border_z = z
-        rows = border_rows[exposed_index]  # (n, w, m)
-        z_k = z[exposed_index]  # (n, w, m)
+        # Padding slots point at an appended zero row, so the gathered rows are zero there.
+        padded = np.where(exposed_mask, exposed_index, len(z))
+        zero = np.zeros((1, z.shape[1]))
+        self.rows_k = np.concatenate([border_rows, zero])[padded]  # (n, w, m)
+        self.z_k = np.concatenate([z, zero])[padded]  # (n, w, m)
         diag = border_diag[exposed_index[:, :, None], exposed_index[:, None, :]]
-        schur = diag - np.einsum("kim,kjm->kij", rows, z_k)
+        schur = diag - self.rows_k @ self.z_k.transpose(0, 2, 1)
         self.schur_inverse = _padded_inverse(schur, exposed_mask)
-        self.rows_k = np.where(exposed_mask[:, :, None], rows, 0.0)
-        self.z_k = np.where(exposed_mask[:, :, None], z_k, 0.0)
 
     def kept_inverse(self, vectors: np.ndarray, robot: np.ndarray) -> np.ndarray:
         """``A_k⁻¹ x`` for rows x of ``vectors`` (c, m), row j for robot ``robot[j]``.

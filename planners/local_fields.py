@@ -612,7 +612,7 @@ class _Obstacles:
 
     Fields whose exact robot bodies cover obstacle panels (``special``) get their own
     inverse of the obstacle block with those panels taken out. Panel tables have one extra
-    zero row at index ``p`` (the number of panels) for padding.
+    zero entry at panel index ``p`` (the number of panels) for padding.
     """
 
     index: np.ndarray  # (m_o,) panel ids
@@ -621,7 +621,7 @@ class _Obstacles:
     special: np.ndarray  # (n,) position in ``special_inverse``, -1 for the shared inverse
     special_inverse: np.ndarray  # (s, m_o, m_o)
     rows: np.ndarray  # (p + 1, m_o) J entries of each panel's control point on obstacle panels
-    cols: np.ndarray  # (p + 1, m_o) J entries of obstacle control points on each panel
+    cols: np.ndarray  # (m_o, p + 1) J entries of obstacle control points on each panel
     reduced: np.ndarray | None  # (p + 1, m_o) rows @ inverse; None: formed when asked
     body_cols: np.ndarray  # (B, w, m_o) J of obstacle control points on each body's own panels
     # (the four tables in single precision)
@@ -656,14 +656,14 @@ class _Obstacles:
 @dataclass(frozen=True)
 class _ObstacleBlock:
     """The obstacle block and its couplings, the same in every field (single-precision
-    tables with one zero row at index ``p`` for padding)."""
+    tables with one zero entry at panel index ``p`` for padding)."""
 
     index: np.ndarray  # (m_o,) panel ids
     matrix: np.ndarray  # (m_o, m_o) J of the obstacle panels
     base: np.ndarray  # (m_o,) panels on the union boundary with every anchored body present
     inverse: np.ndarray  # (m_o, m_o) inverse of the ``base`` panels' block, zero elsewhere
     rows: np.ndarray  # (p + 1, m_o) J entries of each panel's control point on obstacle panels
-    cols: np.ndarray  # (p + 1, m_o) J entries of obstacle control points on each panel
+    cols: np.ndarray  # (m_o, p + 1) J entries of obstacle control points on each panel
     reduced: np.ndarray  # (p + 1, m_o) rows @ inverse
     body_cols: np.ndarray  # (B, w, m_o) J of obstacle control points on each body's own panels
 
@@ -742,14 +742,14 @@ def _obstacle_block(
     rows = np.zeros((p + 1, m_o))
     o_starts, o_ends = table.starts[index], table.ends[index]
     rows[:p] = _cross_influence(table.mids, table.normals, o_starts, o_ends, True)
-    cols = np.zeros((p + 1, m_o))
-    cols[:p] = _cross_influence(o_mids, o_normals, table.starts, table.ends, False).T
+    cols = np.zeros((m_o, p + 1))  # one column per panel, so fields gather whole columns
+    cols[:, :p] = _cross_influence(o_mids, o_normals, table.starts, table.ends, False)
     # Each body's own (polygon) panels: the union panels already computed for plain bodies.
     is_plain, plain_width = plain
     body_cols = np.zeros((n_bodies, width, m_o))
     if plain_width and plain_width <= width:
         slots = table.slots[is_plain, :plain_width]
-        body_cols[is_plain, :plain_width] = cols[slots]
+        body_cols[is_plain, :plain_width] = cols.T[slots]
     others = np.flatnonzero(~is_plain | (plain_width > width) | (plain_width == 0))
     if len(others):
         starts, ends, mask = shapes.panels(others)
@@ -911,7 +911,7 @@ def _solve_near(
         if obstacles.count:
             padded = np.where(mask, index, dummy)
             reduced = obstacles.reduced_rows(robots, padded)  # (c, W, m_o), single precision
-            columns = np.ascontiguousarray(obstacles.cols[padded].transpose(0, 2, 1))
+            columns = np.moveaxis(np.take(obstacles.cols, padded, axis=1), 0, 1)  # (c, m_o, W)
             matrix -= reduced @ columns
             right -= reduced @ obstacle_rhs[robots].astype(np.float32)
         solved = np.linalg.solve(np.asarray(matrix, dtype=float), right)
@@ -1541,10 +1541,11 @@ def _check_setup(problem: FieldProblem, setup: LocalSetup) -> None:
 def exact_sets(
     problem: FieldProblem, neighbours: int, goal_neighbours: int, setup: LocalSetup
 ) -> tuple[np.ndarray, np.ndarray]:
-    """``(near (n, k1), goal (n, k2))``: the robot bodies :func:`solve_fields_local` keeps as
-    panels in each field, -1 padded: the ``neighbours`` nearest the robot, solved together
-    with the obstacles, and the ``goal_neighbours`` nearest its goal (less those in ``near``),
-    each solved on its own. ``setup``: :func:`local_setup` of the problem's bodies."""
+    """``(near (n, k1), goal (n, k2))``: the loose robot bodies :func:`solve_fields_local`
+    keeps as panels in each field, -1 padded: the ``neighbours`` nearest the robot, solved
+    together with the obstacle block, and the ``goal_neighbours`` nearest its goal (less those
+    in ``near``), each solved on its own. Anchored bodies (``setup.anchored``) are in every
+    field's obstacle block instead. ``setup``: :func:`local_setup` of the problem's bodies."""
     _check_setup(problem, setup)
     none = np.zeros(0, dtype=int)
     return _exact_sets(problem, neighbours, goal_neighbours, none, setup.robot_tree)
@@ -1612,18 +1613,20 @@ def solve_fields_local(
     With ``neighbours`` at least the number of other robots and ``goal_neighbours = 0`` it is
     the exact field (to single-precision rounding of the matrices).
 
-    Cost. O(n (k² w² + k³ w³) + n N_c) for n robots, k near bodies of w panels and N_c ≈
-    n / :data:`BODIES_PER_CELL` far-field cells: one batched k w × k w solve per robot, panel
-    blocks computed once per distinct body pair, far cells summed per robot only for the goal
-    sink's part. At 1000 robots about half of the time is the near group (the batched
-    32 × 32 solves alone 7-15 ms, the body-pair blocks about as much), a third the far field;
-    ``baselines.bench_planner`` times whole planning cycles.
+    Cost. O(n (k² w² + k³ w³ + e m_o) + n N_c) for n robots, k near bodies of w panels, e
+    exact bodies, m_o block panels and N_c ≈ n / :data:`BODIES_PER_CELL` far-field cells: one
+    batched k w × k w solve per robot, panel blocks computed once per distinct body pair, far
+    cells summed per robot only for the goal sink's part. At 1000 robots about half of the time
+    is the near group (the batched 32 × 32 solves and the body-pair blocks), a quarter the far
+    field; ``baselines.bench_planner`` times whole planning cycles.
 
     Measured error against :func:`solve_fields_block` (benchmark layouts, 8 + 4 neighbours,
-    fields the coordinator follows, 200 robots, 10 layouts): median direction error 0.93°, p90
-    2.8°, max 19.5°; ``a_max`` within 2 % (median). The largest errors are in slow fields next
-    to an obstacle: far robots are isolated multipoles that do not see the obstacles, and
-    keeping more robots exact removes that only slowly.
+    fields the coordinator follows, 200 robots, 30 layouts, 5229 fields): median direction
+    error 0.69°, p99 3.8°, max 11.0°. The two fields above 10° have their goal against another
+    robot's body (``baselines.bench_planner.goal_against_body``: the bodies' net response to
+    the free flow outweighs the goal sink); over the others the maximum is 7.0°. Before robots
+    stuck to obstacles joined the block and the block saw the far field body by body, the
+    bench's 10 layouts gave median 0.93°, max 19.5°.
 
     Args:
         problem: the fields to solve.
@@ -1633,8 +1636,9 @@ def solve_fields_local(
             as if those bodies were absent, on the union pieces of all bodies (so pieces they
             covered are split where they crossed them). None: none.
         setup: :func:`local_setup` of these bodies, from an earlier solve; None computes it.
-        exact: :func:`exact_sets` of these fields and settings, already computed (not with
-            ``dropped``); None computes them.
+        exact: :func:`exact_sets` of these fields and settings, already computed (with
+            ``dropped`` only if they are all anchored: the exact sets hold loose bodies only);
+            None computes them.
 
     Returns:
         The approximate batch; ``condition`` is NaN (not estimated).
@@ -1654,8 +1658,8 @@ def solve_fields_local(
     table, shapes, plain = setup.table, setup.shapes, setup.plain
     if exact is None:
         near, goal = _exact_sets(problem, neighbours, goal_neighbours, dropped, setup.robot_tree)
-    elif len(dropped):
-        raise ValueError("exact: the exact sets are chosen afresh when bodies are dropped")
+    elif not setup.anchored[dropped].all():
+        raise ValueError("exact: the exact sets are chosen afresh when loose bodies are dropped")
     elif len(exact) != 2 or any(np.shape(x)[:1] != (n,) for x in exact):
         raise ValueError(f"exact: expected (near, goal) arrays with {n} rows")
     else:

@@ -618,7 +618,7 @@ class PanelMethodPlanner:
     def _local_without(self, asked: np.ndarray, blocking: np.ndarray) -> np.ndarray:
         """(c, 2) the local solver's fields of the ``asked`` solved robots with the robot
         bodies ``blocking`` left out, on this cycle's problem and setup (no rebuild)."""
-        problem, setup, _ = self.last_local
+        problem, setup, (near, goal) = self.last_local
         subset = replace(
             problem,
             robot_body=problem.robot_body[asked],
@@ -632,6 +632,7 @@ class PanelMethodPlanner:
             cfg.local_goal_neighbours,
             dropped=blocking,
             setup=setup,
+            exact=(near[asked], goal[asked]) if setup.anchored[blocking].all() else None,
         ).velocity
 
     def _detours(

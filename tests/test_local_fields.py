@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from panelnav.baselines.bench_planner import random_layout, usable_fields
+from panelnav.baselines.bench_planner import goal_against_body, random_layout, usable_fields
 from panelnav.envs.snapshot import WorldSnapshot, rectangle_corners
 from panelnav.planners import local_fields
 from panelnav.planners.field_solvers import solve_fields_block
@@ -221,6 +221,35 @@ def test_anchored_bodies_are_exact_in_every_field() -> None:
     np.testing.assert_array_equal(near[:, 0], [-1] + 4 * [problem.robot_body[0]])
     approx = solve_fields_local(problem, neighbours=1, goal_neighbours=0)
     assert_same_fields(approx, solve_fields_block(problem))
+    # Dropping an anchored body leaves the exact sets (loose bodies only) as they were, so
+    # they may be passed in.
+    setup = local_fields.local_setup(problem)
+    rows = np.array([0, 2, 3, 4])
+    subset = dataclasses.replace(
+        problem,
+        robot_body=problem.robot_body[rows],
+        positions=problem.positions[rows],
+        goals=problem.goals[rows],
+    )
+    dropped = problem.robot_body[[1]]
+    near, goal = local_fields.exact_sets(problem, 1, 0, setup)
+    given = solve_fields_local(
+        subset, 1, 0, dropped=dropped, setup=setup, exact=(near[rows], goal[rows])
+    )
+    afresh = solve_fields_local(subset, 1, 0, dropped=dropped, setup=setup)
+    assert given.velocity.tobytes() == afresh.velocity.tobytes()
+
+
+def test_goals_against_a_body_are_told_apart() -> None:
+    # Robot 0's goal 3.5 cm, then 7.5 cm and 0.8 m from robot 1's inflated body (its edge at
+    # x = 0.225 m): only the first makes the bodies' net response to the free flow, Lᵀ K W,
+    # outweigh the goal sink.
+    flags = []
+    for x in (0.26, 0.3, 1.0):
+        snapshot = snapshot_of([(-3.0, 0.0), (0.0, 0.0)], [(x, 0.0), (3.0, 2.0)], [0.0, 0.0])
+        problem = problem_of(snapshot)
+        flags.append(goal_against_body(problem, solve_fields_block(problem)).tolist())
+    assert flags == [[True, False], [False, False], [False, False]]
 
 
 # -- degenerate inputs and invariances --------------------------------------------------------
@@ -430,9 +459,9 @@ def test_a_setup_is_reused_only_for_its_own_bodies() -> None:
         local_fields.exact_sets(other, 8, 4, setup)
     with pytest.raises(ValueError, match="exact"):
         solve_fields_local(problem, 8, 4, exact=(exact[0][:5], exact[1][:5]))
-    robot_body = int(np.flatnonzero(problem.body_robot >= 0)[0])
+    loose = int(np.flatnonzero(setup.loose)[0])
     with pytest.raises(ValueError, match="exact"):
-        solve_fields_local(problem, 8, 4, exact=exact, dropped=np.array([robot_body]))
+        solve_fields_local(problem, 8, 4, exact=exact, dropped=np.array([loose]))
 
 
 @pytest.mark.parametrize("dropped", [[-1], [10**6], [0]])
