@@ -69,9 +69,9 @@ class Args:
     """Robot count at which the approximation's direction error is measured."""
     error_layouts: int = 10
     """Number of random layouts the direction error is pooled over."""
-    neighbours: int = 8
+    neighbours: int = PanelConfig.local_neighbours
     """Nearest robots treated exactly by the approximation."""
-    goal_neighbours: int = 4
+    goal_neighbours: int = PanelConfig.local_goal_neighbours
     """Robots nearest to each goal treated exactly by the approximation."""
     seed: int = 0
     """Seed of the layouts (each drawn from its own generator, seeded with this and the size)."""
@@ -308,7 +308,7 @@ def main(argv: list[str] | None = None) -> None:
     print(
         f"  {'|u_approx - u_exact| / U, fields followed':<38} median {np.median(speed_error):.4f}"
         f"  p90 {np.quantile(speed_error, 0.9):.4f}  max {np.max(speed_error):.4f}"
-        " (large angles only where |u| is small, near stagnation points)"
+        " (the largest where the goal is against a body)"
     )
 
 

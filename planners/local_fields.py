@@ -1578,7 +1578,7 @@ def within_reach(
 
 def solve_fields_local(
     problem: FieldProblem,
-    neighbours: int = 8,
+    neighbours: int = 7,
     goal_neighbours: int = 4,
     *,
     dropped: np.ndarray | None = None,
@@ -1617,16 +1617,17 @@ def solve_fields_local(
     exact bodies, m_o block panels and N_c ≈ n / :data:`BODIES_PER_CELL` far-field cells: one
     batched k w × k w solve per robot, panel blocks computed once per distinct body pair, far
     cells summed per robot only for the goal sink's part. At 1000 robots about half of the time
-    is the near group (the batched 32 × 32 solves and the body-pair blocks), a quarter the far
+    is the near group (the batched 28 × 28 solves and the body-pair blocks), a quarter the far
     field; ``baselines.bench_planner`` times whole planning cycles.
 
-    Measured error against :func:`solve_fields_block` (benchmark layouts, 8 + 4 neighbours,
-    fields the coordinator follows, 200 robots, 30 layouts, 5229 fields): median direction
-    error 0.69°, p99 3.8°, max 11.0°. The two fields above 10° have their goal against another
-    robot's body (``baselines.bench_planner.goal_against_body``: the bodies' net response to
-    the free flow outweighs the goal sink); over the others the maximum is 7.0°. Before robots
-    stuck to obstacles joined the block and the block saw the far field body by body, the
-    bench's 10 layouts gave median 0.93°, max 19.5°.
+    Measured error against :func:`solve_fields_block` (benchmark layouts, fields the
+    coordinator follows, 200 robots, 30 layouts, 5229 fields), with 7 + 4 neighbours (the
+    defaults): median direction error 0.71°, p99 4.0°, max 12.7°; with 8 + 4: 0.69°, 3.8°,
+    11.0°, for 8 % more time at 1000 robots. The fields above 10° have their goal against
+    another robot's body (``baselines.bench_planner.goal_against_body``: the bodies' net
+    response to the free flow outweighs the goal sink); over the others the maximum is 6.4°
+    (7.0° with 8 + 4). Before robots stuck to obstacles joined the block and the block saw
+    the far field body by body, 8 + 4 gave median 0.93°, max 19.5° on the bench's 10 layouts.
 
     Args:
         problem: the fields to solve.

@@ -175,8 +175,9 @@ class PanelConfig:
     """How the ``condition`` diagnostic is computed by the block solver: ``"global"`` (the
     all-panel matrix, same for every robot), ``"per_robot"`` (Hager estimate of each J_k) or
     ``"off"``."""
-    local_neighbours: int = 8
-    """Number of nearest robots whose panels the ``"local"`` solver treats exactly."""
+    local_neighbours: int = 7
+    """Number of nearest robots whose panels the ``"local"`` solver treats exactly (7: about
+    as accurate as 8, 8 % faster at 1000 robots; see ``local_fields.solve_fields_local``)."""
     local_goal_neighbours: int = 4
     """Number of robots nearest to each goal that the ``"local"`` solver treats exactly."""
     condition_limit: float = ILL_CONDITIONED
