@@ -1559,7 +1559,8 @@ def within_reach(
 ) -> np.ndarray:
     """(n,) fields in which one of ``bodies`` lies no farther from the robot than its
     farthest near body, or from the goal than its farthest goal body: the fields whose exact
-    part reaches that far (``exact``: :func:`exact_sets`; ``setup``: :func:`local_setup`)."""
+    part reaches that far (none without exact bodies; ``exact``: :func:`exact_sets`;
+    ``setup``: :func:`local_setup`)."""
     _check_setup(problem, setup)
     centres = setup.response.centres
     targets = centres[np.asarray(bodies, dtype=int)]
@@ -1570,7 +1571,8 @@ def within_reach(
             axis=1, initial=0.0
         )
         away = targets[None, :, :] - points[:, None, :]
-        return (np.hypot(away[..., 0], away[..., 1]) <= radius[:, None]).any(axis=1)
+        inside = np.hypot(away[..., 0], away[..., 1]) <= radius[:, None]
+        return inside.any(axis=1) & (radius > 0)  # no exact bodies: no reach
 
     near, goal = exact
     return reaches(problem.positions, near) | reaches(problem.goals, goal)

@@ -240,6 +240,21 @@ def test_anchored_bodies_are_exact_in_every_field() -> None:
     assert given.velocity.tobytes() == afresh.velocity.tobytes()
 
 
+def test_within_reach_of_the_exact_sets() -> None:
+    # One near body per field: robot 0's field keeps none (every other robot is anchored),
+    # the others keep robot 0, 1.8-2.4 m away, so robot 3's body (0.4-1.4 m from robots 1, 2
+    # and 4) is within their reach and not within robot 0's.
+    problem = problem_of(_anchored_world())
+    setup = local_fields.local_setup(problem)
+    exact = local_fields.exact_sets(problem, 1, 0, setup)
+    reach = local_fields.within_reach(problem, setup, exact, problem.robot_body[[3]])
+    np.testing.assert_array_equal(reach, [False, True, True, True, True])
+    goal_only = local_fields.exact_sets(problem, 0, 1, setup)
+    far_body = problem.robot_body[[0]]
+    reach = local_fields.within_reach(problem, setup, goal_only, far_body)
+    assert not reach[0]
+
+
 def test_goals_against_a_body_are_told_apart() -> None:
     # Robot 0's goal 3.5 cm, then 7.5 cm and 0.8 m from robot 1's inflated body (its edge at
     # x = 0.225 m): only the first makes the bodies' net response to the free flow, Lᵀ K W,
