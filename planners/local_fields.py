@@ -1509,6 +1509,7 @@ class LocalSetup:
     plain: tuple[np.ndarray, int]
     obstacle_block: _ObstacleBlock
     robot_tree: tuple[np.ndarray, scipy.spatial.cKDTree | None]
+    block_terms: _BlockTerms
 
 
 def local_setup(problem: FieldProblem) -> LocalSetup:
@@ -1518,6 +1519,8 @@ def local_setup(problem: FieldProblem) -> LocalSetup:
     table = _panel_table(problem, anchored)
     response, shapes = _isolated_responses(problem.bodies, problem.max_panel_length)
     plain = _plain_bodies(problem, table)
+    block = _obstacle_block(table, shapes, plain, anchored)
+    far_bodies = _far_bodies(response, loose)
     return LocalSetup(
         problem.bodies,
         anchored,
@@ -1525,10 +1528,11 @@ def local_setup(problem: FieldProblem) -> LocalSetup:
         table,
         response,
         shapes,
-        _far_bodies(response, loose),
+        far_bodies,
         plain,
-        _obstacle_block(table, shapes, plain, anchored),
+        block,
         _robot_body_tree(problem, anchored),
+        _block_terms(far_bodies, table.mids[block.index]),
     )
 
 
@@ -1686,7 +1690,10 @@ def solve_fields_local(
     # The block spreads far from the robot: the goal-free far field there body by body, the
     # goal sink's part linearised about the robot.
     obstacle_rhs = _stream_rhs(problem, o_mids, o_normals, o_lengths, far.sink_only())
-    block_far = _block_far(problem, far_bodies, excluded, table.mids[o_index])
+    terms = setup.block_terms
+    if len(dropped):
+        terms = _block_terms(far_bodies, table.mids[o_index], terms)
+    block_far = _block_far(problem, terms, excluded)
     normals = table.normals[o_index][None, :, None, :]
     obstacle_rhs += normals[..., 0] * block_far.real - normals[..., 1] * block_far.imag
     obstacle_rhs = np.where(obstacles.visible[..., None], obstacle_rhs, 0.0)
@@ -1848,36 +1855,62 @@ def _far(problem: FieldProblem, bodies: _FarBodies, excluded: np.ndarray) -> _Fa
     return _far_field(problem, bodies, excluded)
 
 
-def _block_far(
-    problem: FieldProblem, bodies: _FarBodies, excluded: np.ndarray, points: np.ndarray
-) -> np.ndarray:
-    """(n, m_o) complex velocity ``u_x - i u_y`` of the goal-free parts of every field's far
-    field at the block's control points ``points`` (m_o, 2), body by body: ``(v0, v1)`` in the
-    last axis, the velocity being ``v0 - a v1`` (uniform-stream dipoles and sources, push
-    sources and dipoles; :func:`_pair_sums_rows`). The goal sink's part is left to the
+@dataclass(frozen=True)
+class _BlockTerms:
+    """Each far body's goal-free far-field terms at the block's control points (complex
+    ``x + i y``): uniform-stream columns ``A``, ``B`` and the push column (:func:`_block_far`)."""
+
+    t: np.ndarray  # (F, m_o) 1 / (z_j - c_b), 1/m
+    table: np.ndarray  # (F + 1, m_o, 3) single precision, last row zero (padding)
+    total: np.ndarray  # (m_o, 3) sums over all far bodies, double precision
+
+
+def _block_terms(
+    bodies: _FarBodies, points: np.ndarray, previous: _BlockTerms | None = None
+) -> _BlockTerms:
+    """:class:`_BlockTerms` of the far ``bodies`` at the block's control points ``points``
+    (m_o, 2); with ``previous`` (same bodies and points, other push dipoles) only the push
+    column is formed again."""
+    count, m_o = len(bodies.centres), len(points)
+    if previous is None:
+        z = points[:, 0] + 1j * points[:, 1]
+        t = 1.0 / (z[None, :] - bodies.centres[:, None])  # no far body meets the block
+        columns = np.empty((count, m_o, 3), dtype=complex)
+        columns[..., 0] = bodies.dip_a[:, None] * t + 0.5 * np.conj(bodies.mu)[:, None]
+        columns[..., 1] = bodies.dip_b[:, None] * t + 0.5 * bodies.mu[:, None]
+        columns[..., :2] *= t[..., None]
+    else:
+        t = previous.t
+        columns = np.empty((count, m_o, 3), dtype=complex)
+        columns[..., :2] = previous.table[:count, :, :2]
+    columns[..., 2] = (bodies.dip_push[:, None] * t - bodies.kappa[:, None]) * t
+    table = np.zeros((count + 1, m_o, 3), dtype=np.complex64)
+    table[:count] = columns
+    return _BlockTerms(t, table, columns.sum(axis=0))
+
+
+def _block_far(problem: FieldProblem, terms: _BlockTerms, excluded: np.ndarray) -> np.ndarray:
+    """(n, m_o, 2) complex velocity ``u_x - i u_y`` of the goal-free parts of every field's
+    far field at the block's control points, body by body (:class:`_BlockTerms`): ``(v0, v1)``
+    in the last axis, the velocity being ``v0 - a v1`` (uniform-stream dipoles and sources,
+    push sources and dipoles; :func:`_pair_sums_rows`). The goal sink's part is left to the
     linearisation about the robot.
 
     The sums over all far bodies are formed once and each field's ``excluded`` bodies (n, e)
     taken out, so the cost is O(F m_o + n e m_o) for F far bodies and m_o block panels.
     """
-    n, count = problem.n_fields, len(bodies.centres)
-    m_o = len(points)
+    n = problem.n_fields
+    count, m_o = terms.t.shape
     if count == 0 or m_o == 0:
         return np.zeros((n, m_o, 2), dtype=complex)
-    z = points[:, 0] + 1j * points[:, 1]
-    t = 1.0 / (z[None, :] - bodies.centres[:, None])  # (F, m_o); no far body meets the block
-    t2 = t * t
-    table = np.zeros((count + 1, m_o, 3), dtype=complex)
-    table[:count, :, 0] = bodies.dip_a[:, None] * t2 + 0.5 * np.conj(bodies.mu)[:, None] * t
-    table[:count, :, 1] = bodies.dip_b[:, None] * t2 + 0.5 * bodies.mu[:, None] * t
-    table[:count, :, 2] = bodies.dip_push[:, None] * t2 - bodies.kappa[:, None] * t
     valid = excluded >= 0
+    offsets = np.concatenate([[0], np.cumsum(valid.sum(axis=1))])
     leave_out = scipy.sparse.csr_matrix(
-        (np.ones(int(valid.sum())), (np.nonzero(valid)[0], excluded[valid])), shape=(n, count + 1)
+        (np.ones(int(offsets[-1]), dtype=np.complex64), excluded[valid], offsets),
+        shape=(n, count + 1),
     )
-    sums = table[:count].sum(axis=0)[None] - (leave_out @ table.reshape(count + 1, -1)).reshape(
-        n, m_o, 3
-    )
+    taken = leave_out @ terms.table.reshape(count + 1, -1)
+    sums = terms.total[None] - taken.reshape(n, m_o, 3)
     stream = (problem.uniform_speed * np.exp(1j * problem.alphas))[:, None]
     out = np.empty((n, m_o, 2), dtype=complex)
     out[..., 0] = -(stream * sums[..., 0] + np.conj(stream) * sums[..., 1]) / TWO_PI
