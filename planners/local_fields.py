@@ -847,9 +847,10 @@ def _pair_matrices(table: _PanelTable, bodies: np.ndarray, width: int) -> np.nda
     same = np.flatnonzero(row_body == col_body)
     blocks[diagonal[:, None], diagonal[:, None], same[None, :]] = np.float32(0.5)
     blocks = np.ascontiguousarray(blocks.transpose(2, 0, 1))  # (U, w, w)
-    # Assembled straight into double precision, the dtype the solve works in.
-    matrix = np.empty((count, k, width, k, width))
-    matrix[...] = blocks[inverse].reshape(count, k, k, width, width).transpose(0, 1, 3, 2, 4)
+    # One gather in single precision, then one transposing copy into double precision (the
+    # dtype the solve works in).
+    gathered = np.take(blocks, inverse, axis=0).reshape(count, k, k, width, width)
+    matrix = np.ascontiguousarray(gathered.transpose(0, 1, 3, 2, 4), dtype=np.float64)
     return matrix.reshape(count, k * width, k * width)
 
 
