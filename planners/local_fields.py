@@ -610,16 +610,19 @@ def _panel_velocity_rows(
 class _Obstacles:
     """The obstacle panels of every field, eliminated from its robot-panel systems.
 
-    Fields whose exact robot bodies cover obstacle panels (``special``) get their own
-    inverse of the obstacle block with those panels taken out. Panel tables have one extra
-    zero entry at panel index ``p`` (the number of panels) for padding.
+    Fields whose block panels differ from the shared ones (``special``: an anchored robot's
+    own field, or exact bodies covering block panels) get the shared inverse plus a low-rank
+    correction, ``O_k⁻¹ = O⁻¹ + U_k C_k V_k`` (:func:`_low_rank_inverses`). Panel tables have
+    one extra zero entry at panel index ``p`` (the number of panels) for padding.
     """
 
     index: np.ndarray  # (m_o,) panel ids
     visible: np.ndarray  # (n, m_o) obstacle panels in each field
-    inverse: np.ndarray  # (m_o, m_o) inverse of the obstacle block
-    special: np.ndarray  # (n,) position in ``special_inverse``, -1 for the shared inverse
-    special_inverse: np.ndarray  # (s, m_o, m_o)
+    inverse: np.ndarray  # (m_o, m_o) inverse of the shared block panels, zero elsewhere
+    special: np.ndarray  # (n,) position in the special factors, -1 for the shared inverse
+    special_u: np.ndarray  # (s, m_o, q)
+    special_c: np.ndarray  # (s, q, q)
+    special_v: np.ndarray  # (s, q, m_o)
     rows: np.ndarray  # (p + 1, m_o) J entries of each panel's control point on obstacle panels
     cols: np.ndarray  # (m_o, p + 1) J entries of obstacle control points on each panel
     reduced: np.ndarray | None  # (p + 1, m_o) rows @ inverse; None: formed when asked
@@ -640,8 +643,10 @@ class _Obstacles:
         special = self.special[robots]
         which = np.flatnonzero(special >= 0)
         if len(which):
-            inverse = self.special_inverse[special[which]].astype(np.float32)
-            out[which] = self.rows[index[which]] @ inverse
+            k = special[which]
+            rows = self.rows[index[which]].astype(float)  # (s, W, m_o)
+            correction = ((rows @ self.special_u[k]) @ self.special_c[k]) @ self.special_v[k]
+            out[which] += correction.astype(np.float32)
         return out
 
     def solve(self, rhs: np.ndarray) -> np.ndarray:
@@ -649,7 +654,8 @@ class _Obstacles:
         out = self.inverse @ rhs
         which = np.flatnonzero(self.special >= 0)
         if len(which):
-            out[which] = self.special_inverse[self.special[which]] @ rhs[which]
+            k = self.special[which]
+            out[which] += self.special_u[k] @ (self.special_c[k] @ (self.special_v[k] @ rhs[which]))
         return np.where(self.visible[..., None], out, 0.0)
 
 
@@ -770,6 +776,48 @@ def _obstacle_block(
     )
 
 
+def _low_rank_inverses(
+    matrix: np.ndarray, inverse: np.ndarray, base: np.ndarray, masks: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Inverses of the blocks of ``matrix`` (m, m) on the panels ``masks`` (s, m) as low-rank
+    corrections of ``inverse``, the inverse on the ``base`` panels (zero elsewhere):
+    ``inv_k = inverse + U_k C_k V_k``, returned as ``(U (s, m, q), C (s, q, q), V (s, q, m))``.
+
+    Panels of ``base`` missing from mask k are removed (``A⁻¹ = G - G[:, R] G[R, R]⁻¹ G[R,
+    :]``) and the extra ones bordered on (Schur complement ``T = D - M[E, :] A⁻¹ M[:, E]``),
+    at O(m² (r + e)) per mask instead of O(m³); q is the largest r + e (zero padded).
+    """
+    count, m = masks.shape
+    removed = [np.flatnonzero(base & ~keep) for keep in masks]
+    added = [np.flatnonzero(keep & ~base) for keep in masks]
+    width = max([len(r) + len(e) for r, e in zip(removed, added, strict=True)], default=0)
+    u = np.zeros((count, m, width))
+    c = np.zeros((count, width, width))
+    v = np.zeros((count, width, m))
+    for k, (gone, extra) in enumerate(zip(removed, added, strict=True)):
+        r, e = len(gone), len(extra)
+        if r:
+            u[k, :, :r] = -inverse[:, gone]
+            c[k, :r, :r] = np.linalg.inv(inverse[np.ix_(gone, gone)])
+            v[k, :r] = inverse[gone, :]
+        if e:
+            # X = A⁻¹ M[:, E] and Y = M[E, :] A⁻¹ with A⁻¹ = inverse + U C V so far.
+            x = inverse @ matrix[:, extra] + u[k, :, :r] @ (
+                c[k, :r, :r] @ (v[k, :r] @ matrix[:, extra])
+            )
+            y = (
+                matrix[extra, :] @ inverse
+                + ((matrix[extra, :] @ u[k, :, :r]) @ c[k, :r, :r]) @ v[k, :r]
+            )
+            schur = matrix[np.ix_(extra, extra)] - matrix[extra, :] @ x
+            x[extra, np.arange(e)] -= 1.0
+            y[np.arange(e), extra] -= 1.0
+            u[k, :, r : r + e] = x
+            c[k, r : r + e, r : r + e] = np.linalg.inv(schur)
+            v[k, r : r + e] = y
+    return u, c, v
+
+
 def _obstacles(
     block: _ObstacleBlock,
     table: _PanelTable,
@@ -784,7 +832,6 @@ def _obstacles(
     the others."""
     n = len(exact)
     index = block.index
-    m_o = len(index)
     base, visible = _visible_block_panels(table, index, anchored, own, exact, dropped)
     inverse, reduced = block.inverse, block.reduced
     if not np.array_equal(base, block.base):
@@ -793,15 +840,13 @@ def _obstacles(
     special_rows = np.flatnonzero((visible != base).any(axis=1))
     special = np.full(n, -1)
     special[special_rows] = np.arange(len(special_rows))
-    special_inverse = np.zeros((0, m_o, m_o))
-    if len(special_rows):
-        special_inverse = _masked_inverse(block.matrix, visible[special_rows])
+    factors = _low_rank_inverses(block.matrix, inverse, base, visible[special_rows])
     return _Obstacles(
         index,
         visible,
         inverse,
         special,
-        special_inverse,
+        *factors,
         block.rows,
         block.cols,
         reduced,

@@ -240,6 +240,26 @@ def test_anchored_bodies_are_exact_in_every_field() -> None:
     assert given.velocity.tobytes() == afresh.velocity.tobytes()
 
 
+def test_low_rank_block_inverses_equal_masked_inverses() -> None:
+    # Fields whose block panels differ from the shared ones (panels removed, others added)
+    # get the shared inverse plus a low-rank correction: the same as inverting their block.
+    rng = np.random.default_rng(0)
+    m = 40
+    matrix = 0.5 * np.eye(m) + rng.normal(scale=0.05, size=(m, m))
+    base = rng.random(m) < 0.8
+    inverse = local_fields._masked_inverse(matrix, base)
+    masks = [base.copy()]
+    for removed, added in ((3, 2), (0, 4), (5, 0), (1, 1)):
+        mask = base.copy()
+        mask[rng.choice(np.flatnonzero(base), removed, replace=False)] = False
+        mask[rng.choice(np.flatnonzero(~base), added, replace=False)] = True
+        masks.append(mask)
+    u, c, v = local_fields._low_rank_inverses(matrix, inverse, base, np.array(masks))
+    np.testing.assert_allclose(
+        inverse[None] + u @ c @ v, local_fields._masked_inverse(matrix, np.array(masks)), atol=1e-12
+    )
+
+
 def test_within_reach_of_the_exact_sets() -> None:
     # One near body per field: robot 0's field keeps none (every other robot is anchored),
     # the others keep robot 0, 1.8-2.4 m away, so robot 3's body (0.4-1.4 m from robots 1, 2
