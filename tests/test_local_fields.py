@@ -10,7 +10,7 @@ import pytest
 
 from panelnav.baselines.bench_planner import goal_against_body, random_layout, usable_fields
 from panelnav.envs.snapshot import WorldSnapshot, rectangle_corners
-from panelnav.planners import local_fields
+from panelnav.planners import far_field, local_fields
 from panelnav.planners.field_solvers import solve_fields_block
 from panelnav.planners.fields import (
     FieldBatch,
@@ -381,22 +381,22 @@ def test_far_field_cells_match_pair_sums() -> None:
     robot_index[setup.loose] = np.arange(len(bodies.centres))
     excluded = np.concatenate([near, goal, problem.robot_body[:, None]], axis=1)
     excluded = np.where(excluded >= 0, robot_index[np.maximum(excluded, 0)], -1)
-    cells = local_fields._far_field(problem, bodies, excluded)
+    cells = far_field._far_field(problem, bodies, excluded)
     # Reference: every far body pair by pair, the sink's stream at each body.
     n, count = problem.n_fields, len(bodies.centres)
     weight = np.ones((n, count))
     rows = np.broadcast_to(np.arange(n)[:, None], excluded.shape)
     weight[rows[excluded >= 0], excluded[excluded >= 0]] = 0.0
-    targets = local_fields._Targets(
+    targets = far_field._Targets(
         problem.positions[:, 0] + 1j * problem.positions[:, 1],
         problem.goals[:, 0] + 1j * problem.goals[:, 1],
         problem.uniform_speed * np.exp(1j * problem.alphas),
         -problem.goal_strength / (2 * math.pi),
     )
     index = np.broadcast_to(np.arange(count), (n, count))
-    w0, _, w1, _, _, sink_w0, _ = local_fields._pair_sums(bodies, index, weight, weight, targets)
+    w0, _, w1, _, _, sink_w0, _ = far_field._pair_sums(bodies, index, weight, weight, targets)
     # The sink's part alone is what the sums without the goal-free parts give.
-    alone = local_fields._pair_sums(bodies, index, None, weight, targets)
+    alone = far_field._pair_sums(bodies, index, None, weight, targets)
     np.testing.assert_allclose(sink_w0, alone[0], rtol=1e-5, atol=1e-6 * np.abs(sink_w0).max())
     assert np.median(np.abs(cells.sink_w0 - sink_w0)) < 0.1 * np.median(np.abs(sink_w0))
     # The a-independent part: far cells take the sink's stream at the cell centre (measured:
