@@ -1036,9 +1036,9 @@ def within_reach(
     bodies: np.ndarray,
 ) -> np.ndarray:
     """(n,) fields in which one of ``bodies`` lies no farther from the robot than its
-    farthest near body, or from the goal than its farthest goal body: the fields whose exact
-    part reaches that far (none without exact bodies; ``exact``: :func:`exact_sets`;
-    ``setup``: :func:`local_setup`)."""
+    farthest near body, or from the goal than its farthest goal body, and the fields that
+    keep every loose body exactly (their whole field is exact): the fields whose exact part
+    reaches that far (``exact``: :func:`exact_sets`; ``setup``: :func:`local_setup`)."""
     _check_setup(problem, setup)
     centres = setup.response.centres
     targets = centres[np.asarray(bodies, dtype=int)]
@@ -1050,10 +1050,13 @@ def within_reach(
         )
         away = targets[None, :, :] - points[:, None, :]
         inside = np.hypot(away[..., 0], away[..., 1]) <= radius[:, None]
-        return inside.any(axis=1) & (radius > 0)  # no exact bodies: no reach
+        return inside.any(axis=1) & (radius > 0)
 
     near, goal = exact
-    return reaches(problem.positions, near) | reaches(problem.goals, goal)
+    own = problem.robot_body
+    others = int(setup.loose.sum()) - np.where(own >= 0, setup.loose[np.maximum(own, 0)], False)
+    kept = (near >= 0).sum(axis=1) + (goal >= 0).sum(axis=1)
+    return (kept >= others) | reaches(problem.positions, near) | reaches(problem.goals, goal)
 
 
 def solve_fields_local(

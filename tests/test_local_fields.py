@@ -261,18 +261,31 @@ def test_low_rank_block_inverses_equal_masked_inverses() -> None:
 
 
 def test_within_reach_of_the_exact_sets() -> None:
-    # One near body per field: robot 0's field keeps none (every other robot is anchored),
-    # the others keep robot 0, 1.8-2.4 m away, so robot 3's body (0.4-1.4 m from robots 1, 2
-    # and 4) is within their reach and not within robot 0's.
+    # One near body per field: robot 0's field has no loose robot to keep, so every other body
+    # is exact there (all anchored) and it reaches everything; the others keep robot 0,
+    # 1.8-2.4 m away, so robot 3's body (0.4-1.4 m from robots 1, 2 and 4) is within their
+    # reach.
     problem = problem_of(_anchored_world())
     setup = local_fields.local_setup(problem)
     exact = local_fields.exact_sets(problem, 1, 0, setup)
     reach = local_fields.within_reach(problem, setup, exact, problem.robot_body[[3]])
-    np.testing.assert_array_equal(reach, [False, True, True, True, True])
-    goal_only = local_fields.exact_sets(problem, 0, 1, setup)
-    far_body = problem.robot_body[[0]]
-    reach = local_fields.within_reach(problem, setup, goal_only, far_body)
-    assert not reach[0]
+    assert reach.all()
+    # With nothing kept exactly, a field with loose bodies around reaches nothing.
+    none = local_fields.exact_sets(problem, 0, 0, setup)
+    reach = local_fields.within_reach(problem, setup, none, problem.robot_body[[3]])
+    np.testing.assert_array_equal(reach, [True, False, False, False, False])
+    # In a crowd only the fields near the body reach it.
+    crowd = problem_of(random_layout(120, np.random.default_rng(2)))
+    setup = local_fields.local_setup(crowd)
+    exact = local_fields.exact_sets(crowd, 4, 2, setup)
+    body = int(np.flatnonzero(setup.loose)[0])
+    reach = local_fields.within_reach(crowd, setup, exact, np.array([body]))
+    centre = setup.response.centres[body]
+    closest = np.minimum(
+        np.hypot(*(crowd.positions - centre).T), np.hypot(*(crowd.goals - centre).T)
+    )
+    assert 0 < reach.sum() < 30
+    assert closest[reach].max() < 2.0 < np.quantile(closest[~reach], 0.05)
 
 
 def test_goals_against_a_body_are_told_apart() -> None:

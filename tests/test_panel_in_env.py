@@ -21,11 +21,13 @@ PAPER_ARRIVALS_S = {
 }
 
 
-def run_panel(scenario: str, dynamics: str, mode: str = "robust", **params):
+def run_panel(
+    scenario: str, dynamics: str, mode: str = "robust", config: dict | None = None, **params
+):
     """One episode; returns arrival times, contact events and the count of followed fields that
-    did not converge."""
+    did not converge. ``config``: planner settings (``PanelPolicy`` keywords)."""
     env = nav_v0.parallel_env(scenario=scenario, dynamics=dynamics, scenario_params=params)
-    policy = PanelPolicy(mode=mode)
+    policy = PanelPolicy(mode=mode, **(config or {}))
     policy.reset(seed=0)
     env.reset(seed=0)
     arrivals: dict[str, float] = {}
@@ -81,6 +83,18 @@ def test_panel_method_solves_the_paper_scenarios_without_contact(scenario, dynam
 )
 def test_panel_method_on_standard_scenarios(scenario, params) -> None:
     env, arrivals, contacts, unconverged, _ = run_panel(scenario, "holonomic", **params)
+    assert len(arrivals) == len(env.unwrapped.possible_agents)
+    assert contacts == [] and unconverged == 0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("scenario", ["paper_example_1", "crossing"])
+def test_the_local_solver_drives_the_scenarios_too(scenario) -> None:
+    # With so few robots the local solver keeps every robot exactly (those stuck to a wall in
+    # the obstacle block), so the passage test must ask every field, as the exact solver does.
+    env, arrivals, contacts, unconverged, _ = run_panel(
+        scenario, "holonomic", config={"solver": "local"}
+    )
     assert len(arrivals) == len(env.unwrapped.possible_agents)
     assert contacts == [] and unconverged == 0
 
