@@ -198,8 +198,8 @@ def _nearest_other_bodies(
 
 
 def _anchored_bodies(problem: FieldProblem) -> np.ndarray:
-    """(B,) robot bodies joined to an obstacle by a chain of bodies that overlap or lie
-    within :data:`ANCHOR_GAP` body sizes of each other.
+    """(B,) robot bodies that overlap an obstacle or come within :data:`ANCHOR_GAP` of their
+    bounding-box diagonal of one, and the robot bodies joined to those by chains of overlaps.
 
     The local solver keeps them in the obstacle block of every field: a multipole cannot
     stand for a body whose neighbour's panels lie inside it or right next to it."""
