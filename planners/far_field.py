@@ -368,42 +368,48 @@ def _pair_sums_rows(
     gx[at_goal] = 1.0
     sink = np.conj(_reciprocal(gx, gy, c64))
     sink *= (f32(targets.sink_scale) * sink_weight * ~at_goal).astype(f32)
-    dip_a, dip_b = bodies.dip_a[index].astype(c64), bodies.dip_b[index].astype(c64)
-    dipole = dip_a * sink
-    dipole += dip_b * np.conj(sink)
-    dipole *= t2
-    sink_w0 = -dipole.sum(axis=1) / TWO_PI
-    sink_dw0 = 2.0 * np.einsum("km,km->k", dipole, t) / TWO_PI
-    columns = [sink_w0, sink_dw0]
-    w = sink
-    if fixed is not None:
-        w = (targets.stream[:, None] * fixed).astype(c64)
-        dipole = dip_a * w
-        dipole += dip_b * np.conj(w)
-        dipole *= t2
-        columns[0] = columns[0] - dipole.sum(axis=1) / TWO_PI
-        columns[1] = columns[1] + 2.0 * np.einsum("km,km->k", dipole, t) / TWO_PI
-        kappa = (bodies.kappa[index] * fixed).astype(f32)
-        push = (bodies.dip_push[index] * fixed).astype(c64) * t
-        source = push - kappa
-        columns.append(np.einsum("km,km->k", source, t) / TWO_PI)
-        columns.append(np.einsum("km,km->k", kappa - 2.0 * push, t2) / TWO_PI)
-        w = w + sink
-    else:
-        zero = np.zeros(len(index), dtype=c64)
-        columns += [zero, zero]
-    w0, dw0, w1, dw1, sink_w0, sink_dw0 = (x.astype(complex) for x in (*columns, sink_w0, sink_dw0))
+    sink_w0, sink_dw0 = _stream_response(bodies, index, sink, t, t2)
     mu_sink = np.zeros(len(index))
     if bodies.has_mu:
-        mu = bodies.mu[index].astype(c64)
-        mu_w = (np.conj(mu) * w).real
-        w0 = w0 - np.einsum("km,km->k", mu_w, t) / TWO_PI
-        dw0 = dw0 + np.einsum("km,km->k", mu_w, t2) / TWO_PI
-        mu_s = (np.conj(mu) * sink).real
-        sink_w0 = sink_w0 - np.einsum("km,km->k", mu_s, t) / TWO_PI
-        sink_dw0 = sink_dw0 + np.einsum("km,km->k", mu_s, t2) / TWO_PI
-        mu_sink = mu_s.sum(axis=1).astype(float)
-    return w0, dw0, w1, dw1, mu_sink, sink_w0, sink_dw0
+        mu_sink = (np.conj(bodies.mu[index].astype(c64)) * sink).real.sum(axis=1).astype(float)
+    if fixed is None:
+        zero = np.zeros(len(index), dtype=complex)
+        return sink_w0, sink_dw0, zero, zero, mu_sink, sink_w0, sink_dw0
+    fixed_w0, fixed_dw0 = _stream_response(
+        bodies, index, (targets.stream[:, None] * fixed).astype(c64), t, t2
+    )
+    kappa = (bodies.kappa[index] * fixed).astype(f32)
+    push = (bodies.dip_push[index] * fixed).astype(c64) * t
+    w1 = np.einsum("km,km->k", push - kappa, t) / TWO_PI
+    dw1 = np.einsum("km,km->k", kappa - 2.0 * push, t2) / TWO_PI
+    return (
+        sink_w0 + fixed_w0,
+        sink_dw0 + fixed_dw0,
+        w1.astype(complex),
+        dw1.astype(complex),
+        mu_sink,
+        sink_w0,
+        sink_dw0,
+    )
+
+
+def _stream_response(
+    bodies: _FarBodies, index: np.ndarray, w: np.ndarray, t: np.ndarray, t2: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """``(w0, dw0)`` (T,) complex: velocity and its d/dz at the targets of the bodies ``index``
+    (T, M) in the streams ``w`` (T, M) (complex vectors at each body): their dipoles ``A w + B
+    conj(w)`` and sources ``μ·w``; ``t = 1 / (z - c_b)``, ``t2 = t²``."""
+    c64 = np.complex64
+    dipole = bodies.dip_a[index].astype(c64) * w
+    dipole += bodies.dip_b[index].astype(c64) * np.conj(w)
+    dipole *= t2
+    w0 = (-dipole.sum(axis=1) / TWO_PI).astype(complex)
+    dw0 = (2.0 * np.einsum("km,km->k", dipole, t) / TWO_PI).astype(complex)
+    if bodies.has_mu:
+        mu_w = (np.conj(bodies.mu[index].astype(c64)) * w).real
+        w0 -= np.einsum("km,km->k", mu_w, t) / TWO_PI
+        dw0 += np.einsum("km,km->k", mu_w, t2) / TWO_PI
+    return w0, dw0
 
 
 def _sink_cells(
@@ -619,8 +625,8 @@ def _far_excluded(
 def _far(problem: FieldProblem, bodies: _FarBodies, excluded: np.ndarray) -> _FarField:
     """The far field of every robot from the far ``bodies`` but the ``excluded`` ones."""
     if len(bodies.centres) == 0:
-        zero = np.zeros(problem.n_fields, dtype=complex)
-        return _FarField(problem.positions[:, 0] * 0, problem.positions[:, 0] * 0, *[zero] * 6)
+        n = problem.n_fields
+        return _FarField(np.zeros(n), np.zeros(n), *[np.zeros(n, dtype=complex)] * 6)
     return _far_field(problem, bodies, excluded)
 
 
@@ -641,17 +647,18 @@ def _block_terms(
     (m_o, 2); with ``previous`` (same bodies and points, other push dipoles) only the push
     column is formed again."""
     count, m_o = len(bodies.centres), len(points)
-    if previous is None:
-        z = points[:, 0] + 1j * points[:, 1]
-        t = 1.0 / (z[None, :] - bodies.centres[:, None])  # no far body meets the block
-        columns = np.empty((count, m_o, 3), dtype=complex)
-        columns[..., 0] = bodies.dip_a[:, None] * t + 0.5 * np.conj(bodies.mu)[:, None]
-        columns[..., 1] = bodies.dip_b[:, None] * t + 0.5 * bodies.mu[:, None]
-        columns[..., :2] *= t[..., None]
-    else:
+    if previous is not None:
         t = previous.t
-        columns = np.empty((count, m_o, 3), dtype=complex)
-        columns[..., :2] = previous.table[:count, :, :2]
+        push = (bodies.dip_push[:, None] * t - bodies.kappa[:, None]) * t
+        table, total = previous.table.copy(), previous.total.copy()
+        table[:count, :, 2] = push
+        total[:, 2] = push.sum(axis=0)
+        return _BlockTerms(t, table, total)
+    z = points[:, 0] + 1j * points[:, 1]
+    t = 1.0 / (z[None, :] - bodies.centres[:, None])  # no far body meets the block
+    columns = np.empty((count, m_o, 3), dtype=complex)
+    columns[..., 0] = (bodies.dip_a[:, None] * t + 0.5 * np.conj(bodies.mu)[:, None]) * t
+    columns[..., 1] = (bodies.dip_b[:, None] * t + 0.5 * bodies.mu[:, None]) * t
     columns[..., 2] = (bodies.dip_push[:, None] * t - bodies.kappa[:, None]) * t
     table = np.zeros((count + 1, m_o, 3), dtype=np.complex64)
     table[:count] = columns
