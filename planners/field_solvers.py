@@ -6,6 +6,8 @@ only its body covered bordered on (spec §4). World frame, metres, seconds.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from panelnav.planners.fields import (
@@ -160,18 +162,26 @@ class _RemovedBlockSolver:
 
         Entries of x on robot k's own panels are ignored; the result is zero there.
         """
+        return self.remove_block(self.products(vectors, robot), robot)
+
+    def products(self, vectors: np.ndarray, robot: np.ndarray) -> np.ndarray:
+        """``M⁻¹ x̃`` for rows x of ``vectors`` (c, m), ``x̃`` being x with the entries on robot
+        ``robot[j]``'s own panels set to zero; :meth:`remove_block` turns it into ``A_k⁻¹ x``."""
         index, mask, rows = self._own(robot)
         x = vectors.copy()
         x[rows[mask], index[mask]] = 0.0
-        return self._remove_block(x @ self.inverse_t, robot)
+        return x @ self.inverse_t
 
-    def kept_inverse_shared(self, vector: np.ndarray, robot: np.ndarray) -> np.ndarray:
-        """``A_k⁻¹ x`` for one (m,) vector x shared by all ``robot`` (own entries ignored)."""
+    def kept_inverse_shared(
+        self, vector: np.ndarray, robot: np.ndarray, product: np.ndarray | None = None
+    ) -> np.ndarray:
+        """``A_k⁻¹ x`` for one (m,) vector x shared by all ``robot`` (own entries ignored);
+        ``product``: ``M⁻¹ x`` if known."""
         index, mask, _ = self._own(robot)
-        full = self.inverse @ vector
+        full = self.inverse @ vector if product is None else product
         own_values = np.where(mask, vector[index], 0.0)
         y = full[None, :] - np.einsum("cr,crm->cm", own_values, self._own_rows_of(robot))
-        return self._remove_block(y, robot)
+        return self.remove_block(y, robot)
 
     def _own_rows_of(self, robot: np.ndarray) -> np.ndarray:
         """:attr:`own_rows` of ``robot`` (no copy when ``robot`` is every robot in order)."""
@@ -185,7 +195,7 @@ class _RemovedBlockSolver:
         rows = np.broadcast_to(np.arange(len(robot))[:, None], index.shape)
         return index, mask, rows
 
-    def _remove_block(self, y: np.ndarray, robot: np.ndarray) -> np.ndarray:
+    def remove_block(self, y: np.ndarray, robot: np.ndarray) -> np.ndarray:
         """From ``y = M⁻¹ x̃`` to ``(P - Q S⁻¹ R) x`` (spec §4), zero on the own panels."""
         index, mask, rows = self._own(robot)
         removed = np.where(mask, y[rows, index], 0.0)
@@ -266,21 +276,56 @@ def solve_fields_block_factored(
     """:func:`solve_fields_block`, also returning the all-panel factor it used (None without
     panels), so a later solve on nearly the same panels can update it instead of
     refactorising (:func:`~panelnav.planners.panel_factor.panel_factor`)."""
+    batch, factor, _ = solve_fields_block_cycle(problem, condition_estimate, prior)
+    return batch, factor
+
+
+@dataclass(frozen=True)
+class BlockCycle:
+    """What a block solve leaves for later solves of the same fields on nearly the same panels
+    (:func:`~panelnav.planners.field_updates.solve_fields_reduced`).
+
+    ``G = J⁻¹`` is the inverse of the all-panel matrix of :attr:`sets`' base panels (m).
+    """
+
+    problem: FieldProblem
+    sets: RobotPanelSets
+    factor: PanelFactor
+    """The all-panel factor; its inverse is not None."""
+    inverse_t: np.ndarray
+    """(m, m) ``Gᵀ``, C-contiguous (row j is column j of ``G``)."""
+    w_products: np.ndarray
+    """(n, m) ``G W̃_k``: ``W̃_k`` is field k's ``W`` on the base panels, zero on its own."""
+    l_product: np.ndarray
+    """(m,) ``G L``, metres."""
+    log_ratio: np.ndarray
+    """(n, m) ``ln(r1/r2)`` of each base panel at robot k's position."""
+    beta: np.ndarray
+    """(n, m) angle each base panel subtends at robot k's position, radians."""
+
+
+def solve_fields_block_cycle(
+    problem: FieldProblem,
+    condition_estimate: ConditionEstimate = "global",
+    prior: PanelFactor | None = None,
+) -> tuple[FieldBatch, PanelFactor | None, BlockCycle | None]:
+    """:func:`solve_fields_block_factored`, also returning the :class:`BlockCycle` of the
+    solve (None when there are no fields, no base panels or no inverse)."""
     sets = robot_panel_sets(problem)
     base, exposed = sets.base, sets.exposed
     n, m, e = problem.n_fields, base.count, exposed.count
     if n == 0:
         empty = np.zeros(0)
         batch = FieldBatch(np.zeros((0, 2)), empty, empty, empty, empty, np.zeros(0, int))
-        return batch, prior
+        return batch, prior, None
     if m + e == 0:
-        return _no_panel_batch(problem), prior
+        return _no_panel_batch(problem), prior, None
     uniform, strength, ratio = problem.uniform_speed, problem.goal_strength, problem.ratio
     alphas = problem.alphas
     factor = panel_factor(base, prior)
     matrix, inverse = factor.matrix, factor.inverse
     if inverse is None:
-        return _nan_batch(sets, n), factor
+        return _nan_batch(sets, n), factor, None
     own_index, own_mask = _padded_groups(sets.base_owner, n)
     exposed_index, exposed_mask = _padded_groups(sets.exposed_owner, n)
     if e:
@@ -310,8 +355,12 @@ def solve_fields_block_factored(
     w_exposed = np.where(exposed_mask, w_exposed, 0.0)
     l_exposed = np.where(exposed_mask, exposed_k.lengths.reshape(n, -1), 0.0)
     robots = np.arange(n)
-    x_w, y_w = solver.solve(w_base, w_exposed)
-    x_l, y_l = solver.border(solver.kept_inverse_shared(base.lengths, robots), l_exposed, robots)
+    w_products = solver.products(w_base, robots)
+    x_w, y_w = solver.border(solver.remove_block(w_products.copy(), robots), w_exposed, robots)
+    l_product = inverse @ base.lengths
+    x_l, y_l = solver.border(
+        solver.kept_inverse_shared(base.lengths, robots, l_product), l_exposed, robots
+    )
     lkw = np.einsum("km,m->k", x_w, base.lengths) + np.einsum("kw,kw->k", y_w, l_exposed)
     lkl = np.einsum("km,m->k", x_l, base.lengths) + np.einsum("kw,kw->k", y_l, l_exposed)
     n_panels = m - own_mask.sum(axis=1) + exposed_mask.sum(axis=1)
@@ -327,7 +376,8 @@ def solve_fields_block_factored(
     # Velocity at each robot.
     points = problem.positions
     velocity = _free_velocity_batch(points, problem.goals, alphas, uniform, strength)
-    velocity = velocity + _induced_velocity(points, base, strength_base)
+    log_ratio, beta = _log_ratio_and_angle(points, base)
+    velocity = velocity + _induced_velocity(log_ratio, beta, base, strength_base)
     if e:
         exposed_influence = paired_velocity_influence(
             points[:, None, :],
@@ -345,7 +395,11 @@ def solve_fields_block_factored(
         condition = np.full(n, float(norm))
     else:
         condition = np.full(n, np.nan)
-    return FieldBatch(velocity, a_max, a, omega, condition, n_panels), factor
+    batch = FieldBatch(velocity, a_max, a, omega, condition, n_panels)
+    cycle = BlockCycle(
+        problem, sets, factor, solver.inverse_t, w_products, l_product, log_ratio, beta
+    )
+    return batch, factor, cycle
 
 
 def _normal_free_velocity(
@@ -369,17 +423,23 @@ def _normal_free_velocity(
     return across
 
 
-def _induced_velocity(points: np.ndarray, panels: PanelArrays, strengths: np.ndarray) -> np.ndarray:
-    """(n, 2) velocity at ``points[k]`` of the panels carrying ``strengths[k]`` (n, m), m/s.
+def _log_ratio_and_angle(points: np.ndarray, panels: PanelArrays) -> tuple[np.ndarray, np.ndarray]:
+    """(n, m) ``ln(r1/r2)`` and subtended angle β (radians) of every panel at every point."""
+    xi, eta, length, _, _ = panel_frame(points[:, None, :], panels.starts[None], panels.ends[None])
+    return log_distance_ratio(xi, eta, length), subtended_angle(xi, eta, length)
+
+
+def _induced_velocity(
+    log_ratio: np.ndarray, beta: np.ndarray, panels: PanelArrays, strengths: np.ndarray
+) -> np.ndarray:
+    """(n, 2) velocity at point k of the panels carrying ``strengths[k]`` (n, m), m/s, from
+    :func:`_log_ratio_and_angle` of the points.
 
     ``Σ_j λ_kj u_unit,j(p_k)`` with ``u_unit = -(1/2π) [ln(r1/r2) t + β n]`` (spec §1).
     """
-    xi, eta, length, _, _ = panel_frame(points[:, None, :], panels.starts[None], panels.ends[None])
-    log_ratio = log_distance_ratio(xi, eta, length)
-    beta = subtended_angle(xi, eta, length)
-    log_ratio *= strengths
-    beta *= strengths
-    return -(log_ratio @ panels.tangents + beta @ panels.normals) / TWO_PI
+    return (
+        -((log_ratio * strengths) @ panels.tangents + (beta * strengths) @ panels.normals) / TWO_PI
+    )
 
 
 def _dummy_panels(count: int) -> PanelArrays:

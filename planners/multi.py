@@ -20,10 +20,12 @@ import scipy.spatial
 
 from panelnav.planners.base import PlanResult
 from panelnav.planners.field_solvers import (
+    BlockCycle,
     solve_fields_block,
-    solve_fields_block_factored,
+    solve_fields_block_cycle,
     solve_fields_naive,
 )
+from panelnav.planners.field_updates import solve_fields_reduced
 from panelnav.planners.fields import (
     FieldBatch,
     FieldProblem,
@@ -302,7 +304,9 @@ class PanelMethodPlanner:
             raise ValueError(f"config must be a PanelConfig, got {type(self.config).__name__}")
         self._rng = np.random.default_rng(0)
         self._cycle_factor: PanelFactor | None = None
+        self._cycle: BlockCycle | None = None
         self.last_factor: PanelFactor | None = None
+        self.last_cycle: BlockCycle | None = None
 
     def reset(self, rng: np.random.Generator) -> None:
         """Start an episode; ``rng`` breaks ties of escape directions (the only randomness)."""
@@ -383,6 +387,7 @@ class PanelMethodPlanner:
         :func:`~panelnav.planners.local_fields.exact_sets` in :attr:`last_local`.
         """
         self.last_factor: PanelFactor | None = None
+        self.last_cycle: BlockCycle | None = None
         if self.config.solver == "naive":
             return solve_fields_naive(problem)
         if self.config.solver == "local":
@@ -391,7 +396,7 @@ class PanelMethodPlanner:
             exact = exact_sets(problem, k, k_goal, setup)
             self.last_local = (problem, setup, exact)
             return solve_fields_local(problem, k, k_goal, setup=setup, exact=exact)
-        batch, self.last_factor = solve_fields_block_factored(
+        batch, self.last_factor, self.last_cycle = solve_fields_block_cycle(
             problem, self.config.condition_estimate, prior
         )
         return batch
@@ -415,6 +420,7 @@ class PanelMethodPlanner:
             snapshot, self.config.wall_extension_m, self.config.moving_lookahead_s
         )
         self._cycle_factor: PanelFactor | None = None
+        self._cycle = None
         result = self._plan(snap, proxies=False)
         if self.config.goal_proxy_margin_m > 0 and np.any(result.goal_covered & snap.active):
             stuck = not np.any(np.hypot(*result.velocities.T)[snap.active] > 0)
@@ -430,6 +436,7 @@ class PanelMethodPlanner:
         problem, solved = self._build(snap, proxies)
         batch = self.solve(problem, self._cycle_factor)
         self._cycle_factor = self.last_factor
+        self._cycle = self.last_cycle
         u = np.full((n, 2), np.nan)
         a_max = np.full(n, np.nan)
         omega_ratio = np.full(n, np.nan)
@@ -612,8 +619,12 @@ class PanelMethodPlanner:
             max_panel_length=cfg.max_panel_length_m,
             assume_normalised=True,
         )
-        free = self.solve(problem, self._cycle_factor).velocity
-        return self._detours(u, solved, asked, free)
+        reduced = None
+        if cfg.solver == "block" and self._cycle is not None:
+            reduced = solve_fields_reduced(self._cycle, problem, np.flatnonzero(asked))
+        if reduced is None:
+            reduced = self.solve(problem, self._cycle_factor)
+        return self._detours(u, solved, asked, reduced.velocity)
 
     def _local_without(self, asked: np.ndarray, blocking: np.ndarray) -> np.ndarray:
         """(c, 2) the local solver's fields of the ``asked`` solved robots with the robot
