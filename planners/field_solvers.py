@@ -6,6 +6,7 @@ only its body covered bordered on (spec §4). World frame, metres, seconds.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -27,11 +28,8 @@ from panelnav.planners.panel import (
     budget_terms,
     cross_influence_matrix,
     influence_matrix,
-    log_distance_ratio,
     paired_velocity_influence,
-    panel_frame,
     solve_strengths,
-    subtended_angle,
     unit_velocity_influence,
 )
 from panelnav.planners.panel_config import ConditionEstimate
@@ -144,44 +142,41 @@ class _RemovedBlockSolver:
         self.has_border = border_cols.shape[1] > 0
         if not self.has_border:
             return
-        # Z = A_k^{-1} B_k for every exposed column, then T_k = D_k - C_k Z_k.
-        self.border_rows = border_rows
+        # Z = A_k^{-1} B_k for every exposed column, then T_k = D_k - C_k Z_k, kept only for
+        # the robots that have exposed panels (slot -1 for the others).
         z = self.kept_inverse(border_cols.T, exposed_owner)  # (e, m)
-        self.border_z = z
+        bordered = np.flatnonzero(exposed_mask.any(axis=1))
+        self.border_slot = np.full(len(exposed_mask), -1)
+        self.border_slot[bordered] = np.arange(len(bordered))
+        index, mask = exposed_index[bordered], exposed_mask[bordered]
         # Padding slots point at an appended zero row, so the gathered rows are zero there.
-        padded = np.where(exposed_mask, exposed_index, len(z))
+        padded = np.where(mask, index, len(z))
         zero = np.zeros((1, z.shape[1]))
-        self.rows_k = np.concatenate([border_rows, zero])[padded]  # (n, w, m)
-        self.z_k = np.concatenate([z, zero])[padded]  # (n, w, m)
-        diag = border_diag[exposed_index[:, :, None], exposed_index[:, None, :]]
+        self.rows_k = np.concatenate([border_rows, zero])[padded]  # (b, w, m)
+        self.z_k = np.concatenate([z, zero])[padded]  # (b, w, m)
+        diag = border_diag[index[:, :, None], index[:, None, :]]
         schur = diag - self.rows_k @ self.z_k.transpose(0, 2, 1)
-        self.schur_inverse = _padded_inverse(schur, exposed_mask)
+        self.schur_inverse = _padded_inverse(schur, mask)
 
     def kept_inverse(self, vectors: np.ndarray, robot: np.ndarray) -> np.ndarray:
         """``A_k⁻¹ x`` for rows x of ``vectors`` (c, m), row j for robot ``robot[j]``.
 
         Entries of x on robot k's own panels are ignored; the result is zero there.
         """
-        return self.remove_block(self.products(vectors, robot), robot)
+        return self.remove_block(self.products(vectors), robot)
 
-    def products(self, vectors: np.ndarray, robot: np.ndarray) -> np.ndarray:
-        """``M⁻¹ x̃`` for rows x of ``vectors`` (c, m), ``x̃`` being x with the entries on robot
-        ``robot[j]``'s own panels set to zero; :meth:`remove_block` turns it into ``A_k⁻¹ x``."""
-        index, mask, rows = self._own(robot)
-        x = vectors.copy()
-        x[rows[mask], index[mask]] = 0.0
-        return x @ self.inverse_t
+    def products(self, vectors: np.ndarray) -> np.ndarray:
+        """``M⁻¹ x`` for rows x of ``vectors`` (c, m). :meth:`remove_block` turns it into
+        ``A_k⁻¹ x``: the kept block's solution does not depend on x's own entries."""
+        return vectors @ self.inverse_t
 
     def kept_inverse_shared(
         self, vector: np.ndarray, robot: np.ndarray, product: np.ndarray | None = None
     ) -> np.ndarray:
         """``A_k⁻¹ x`` for one (m,) vector x shared by all ``robot`` (own entries ignored);
         ``product``: ``M⁻¹ x`` if known."""
-        index, mask, _ = self._own(robot)
         full = self.inverse @ vector if product is None else product
-        own_values = np.where(mask, vector[index], 0.0)
-        y = full[None, :] - np.einsum("cr,crm->cm", own_values, self._own_rows_of(robot))
-        return self.remove_block(y, robot)
+        return self.remove_block(np.repeat(full[None, :], len(robot), axis=0), robot)
 
     def _own_rows_of(self, robot: np.ndarray) -> np.ndarray:
         """:attr:`own_rows` of ``robot`` (no copy when ``robot`` is every robot in order)."""
@@ -207,7 +202,8 @@ class _RemovedBlockSolver:
     def border(
         self, x0: np.ndarray, exposed_rhs: np.ndarray, robot: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
-        """Add the exposed panels to kept-block solutions ``x0 = A_k⁻¹ f`` (rows per robot).
+        """Add the exposed panels to kept-block solutions ``x0 = A_k⁻¹ f`` (rows per robot;
+        ``x0`` is updated in place).
 
         Args:
             x0: (c, m) kept-block solutions.
@@ -217,14 +213,17 @@ class _RemovedBlockSolver:
         Returns:
             ``(x, y)``: (c, m) base-panel part (zero on own panels) and (c, w) exposed part.
         """
+        y = np.zeros_like(exposed_rhs)
         if not self.has_border:
-            return x0, np.zeros_like(exposed_rhs)
-        mask = self.exposed_mask[robot]
-        residual = np.where(mask, exposed_rhs, 0.0)
-        residual = residual - np.einsum("kim,km->ki", self.rows_k[robot], x0)
-        y = np.einsum("kij,kj->ki", self.schur_inverse[robot], residual)
-        x = x0 - np.einsum("kim,ki->km", self.z_k[robot], y)
-        return x, y
+            return x0, y
+        slot = self.border_slot[robot]
+        rows = np.flatnonzero(slot >= 0)
+        slot = slot[rows]
+        residual = np.where(self.exposed_mask[robot[rows]], exposed_rhs[rows], 0.0)
+        residual -= np.einsum("kim,km->ki", self.rows_k[slot], x0[rows])
+        y[rows] = np.einsum("kij,kj->ki", self.schur_inverse[slot], residual)
+        x0[rows] -= np.einsum("kim,ki->km", self.z_k[slot], y[rows])
+        return x0, y
 
     def solve(
         self, base_rhs: np.ndarray, exposed_rhs: np.ndarray, robot: np.ndarray | None = None
@@ -295,7 +294,7 @@ class BlockCycle:
     inverse_t: np.ndarray
     """(m, m) ``Gᵀ``, C-contiguous (row j is column j of ``G``)."""
     w_products: np.ndarray
-    """(n, m) ``G W̃_k``: ``W̃_k`` is field k's ``W`` on the base panels, zero on its own."""
+    """(n, m) ``G W_k``, ``W_k`` being field k's ``W`` on the base panels, m/s."""
     l_product: np.ndarray
     """(m,) ``G L``, metres."""
     log_ratio: np.ndarray
@@ -355,7 +354,7 @@ def solve_fields_block_cycle(
     w_exposed = np.where(exposed_mask, w_exposed, 0.0)
     l_exposed = np.where(exposed_mask, exposed_k.lengths.reshape(n, -1), 0.0)
     robots = np.arange(n)
-    w_products = solver.products(w_base, robots)
+    w_products = solver.products(w_base)
     x_w, y_w = solver.border(solver.remove_block(w_products.copy(), robots), w_exposed, robots)
     l_product = inverse @ base.lengths
     x_l, y_l = solver.border(
@@ -424,9 +423,37 @@ def _normal_free_velocity(
 
 
 def _log_ratio_and_angle(points: np.ndarray, panels: PanelArrays) -> tuple[np.ndarray, np.ndarray]:
-    """(n, m) ``ln(r1/r2)`` and subtended angle β (radians) of every panel at every point."""
-    xi, eta, length, _, _ = panel_frame(points[:, None, :], panels.starts[None], panels.ends[None])
-    return log_distance_ratio(xi, eta, length), subtended_angle(xi, eta, length)
+    """(n, m) ``ln(r1/r2)`` and subtended angle β (radians) of every panel at every point.
+
+    The closed forms of :func:`~panelnav.planners.panel.log_distance_ratio` and
+    :func:`~panelnav.planners.panel.subtended_angle` (points on a panel get ``β = +π``),
+    evaluated in place on (n, m) arrays.
+    """
+    tx, ty = panels.tangents[:, 0], panels.tangents[:, 1]
+    length = panels.lengths
+    rx = points[:, 0:1] - panels.starts[None, :, 0]
+    ry = points[:, 1:2] - panels.starts[None, :, 1]
+    xi = rx * tx
+    xi += ry * ty
+    eta = rx * ty
+    ry *= tx
+    eta -= ry
+    eta_sq = np.multiply(eta, eta, out=rx)
+    ratio = xi * xi
+    ratio += eta_sq
+    shifted = xi - length
+    denominator = np.multiply(xi, shifted, out=xi)
+    denominator += eta_sq
+    shifted *= shifted
+    shifted += eta_sq
+    ratio /= shifted
+    log_ratio = np.log(ratio, out=ratio)
+    log_ratio *= 0.5
+    on_panel = (eta == 0.0) & (denominator < 0.0)
+    eta *= length
+    beta = np.arctan2(eta, denominator, out=eta)
+    beta[on_panel] = math.pi
+    return log_ratio, beta
 
 
 def _induced_velocity(

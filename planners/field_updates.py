@@ -6,7 +6,7 @@ few (``R``: the left-out bodies' panels and its own) and gains a few (``N``: obs
 left-out bodies covered, and its own exposed pieces). With ``G = J_P⁻¹`` and ``S = G_RR``:
 
 - for any vector h on ``P``, ``J_KK⁻¹ h_K = (G h)_K - G_KR S⁻¹ (G h)_R``, whatever ``h_R`` is,
-  so the cycle's products ``G W̃_k`` and ``G L`` serve again (O(m |R|) per field instead of
+  so the cycle's products ``G W_k`` and ``G L`` serve again (O(m |R|) per field instead of
   O(m²));
 - the gained panels are bordered on by a Schur complement (``T = D - C J_KK⁻¹ B``), their
   columns' products ``G B`` formed once for all fields;
@@ -86,10 +86,6 @@ def solve_fields_reduced(
     removed = np.broadcast_to(lost, (c, m)).copy()
     rows = np.broadcast_to(np.arange(c)[:, None], o_index.shape)
     removed[rows[o_mask], o_index[o_mask]] = True
-    # The cycle's own panels of each field must be removed too (its W̃ is zero there).
-    own_rows, own_cols = np.nonzero(old.base_owner[None, :] == fields[:, None])
-    if not np.all(removed[own_rows, own_cols]):
-        return None
     # Bordered per field: gained base panels not on its body, and its exposed panels.
     added = concatenate_panels([sets.base.subset(gained), sets.exposed])
     n_gained = len(gained)
@@ -163,10 +159,19 @@ def _padded_values(values: np.ndarray, index: np.ndarray, mask: np.ndarray) -> n
 
 
 def _find(keys: np.ndarray, panels: PanelArrays) -> np.ndarray:
-    """(count,) row of ``keys`` (start and end points, (m, 4)) equal to each panel's, or -1."""
-    index = {row.tobytes(): i for i, row in enumerate(keys)}
-    ends = np.ascontiguousarray(np.concatenate([panels.starts, panels.ends], axis=1))
-    return np.array([index.get(row.tobytes(), -1) for row in ends], dtype=int)
+    """(count,) row of ``keys`` (start and end points, (m, 4)) equal to each panel's, or -1.
+
+    Rows are compared as raw bytes (a sorted search), like the factor update matches panels.
+    """
+    row = np.dtype((np.void, keys.dtype.itemsize * 4))
+    known = np.ascontiguousarray(keys).view(row).ravel()
+    query = np.ascontiguousarray(np.concatenate([panels.starts, panels.ends], axis=1))
+    query = query.view(row).ravel()
+    if len(known) == 0 or len(query) == 0:
+        return np.full(len(query), -1)
+    order = np.argsort(known, kind="stable")
+    position = np.minimum(np.searchsorted(known[order], query), len(known) - 1)
+    return np.where(known[order][position] == query, order[position], -1)
 
 
 def _padded_inverse_checked(blocks: np.ndarray, mask: np.ndarray) -> np.ndarray | None:
@@ -234,7 +239,10 @@ class _ReducedSolver:
 
     def kept(self, y: np.ndarray) -> np.ndarray:
         """From ``y = G h`` (c, m) to ``J_KK⁻¹ h_K``, zero on the removed panels."""
-        y = self._without_lost(y)
+        return self._without_own(self._without_lost(y))
+
+    def _without_own(self, y: np.ndarray) -> np.ndarray:
+        """From ``y = G' h`` (c, m) to ``J_KK⁻¹ h_K``, zero on the removed panels (in place)."""
         removed = np.where(self.o_mask, y[self.rows, self.o_index], 0.0)
         coefficient = np.einsum("crs,cs->cr", self.own_inverse, removed)
         y -= np.einsum("cr,crm->cm", coefficient, self.own_columns)
@@ -243,26 +251,27 @@ class _ReducedSolver:
 
     def border(self, added: PanelArrays, b_index: np.ndarray, b_mask: np.ndarray) -> bool:
         """Prepare the bordering of the ``added`` panels, ``b_index`` (c, w) per field (padded
-        by ``b_mask``); False if a Schur complement cannot be inverted."""
+        by ``b_mask``); False if a Schur complement cannot be inverted.
+
+        With ``P = G' B`` for the added columns ``B`` and the rows ``C``, field k's
+        ``C J_KK⁻¹ B = C P - (C G'_:O) S⁻¹ P_O``: only (c, a, o) and (c, a, a) arrays per field.
+        """
         base = self.cycle.sets.base
         columns = cross_influence_matrix(base, added)  # (m, a): base targets, added sources
         rows = cross_influence_matrix(added, base)  # (a, m)
         diag = influence_matrix(added)  # (a, a)
         products = self._without_lost((self.cycle.factor.inverse @ columns).T)  # (a, m)
-        z = np.where(b_mask[..., None], products[b_index], 0.0)  # (c, w, m)
-        removed = np.take_along_axis(z, self.o_index[:, None, :], axis=2)
-        removed = np.where(self.o_mask[:, None, :], removed, 0.0)  # (c, w, o)
-        coefficient = np.einsum("crs,cws->cwr", self.own_inverse, removed)
-        z -= coefficient @ self.own_columns
-        z *= self.keep[:, None, :]
-        self.rows_k = np.where(b_mask[..., None], rows[b_index], 0.0)  # (c, w, m)
-        self.z_k = z
-        schur = diag[b_index[:, :, None], b_index[:, None, :]] - self.rows_k @ z.transpose(0, 2, 1)
+        own_products = np.where(self.o_mask[:, :, None], products.T[self.o_index], 0.0)  # (c, o, a)
+        rows_own = np.matmul(rows, self.own_columns.transpose(0, 2, 1))  # (c, a, o)
+        schur = diag - rows @ products.T + rows_own @ (self.own_inverse @ own_products)
+        field_rows = np.arange(len(b_index))[:, None, None]
+        schur = schur[field_rows, b_index[:, :, None], b_index[:, None, :]]  # (c, w, w)
         inverse = _padded_inverse_checked(schur, b_mask)
         if inverse is None:
             return False
         self.schur_inverse = inverse
-        self.b_mask = b_mask
+        self.border_rows, self.products = rows, products
+        self.b_index, self.b_mask = b_index, b_mask
         self.has_border = True
         return True
 
@@ -270,7 +279,12 @@ class _ReducedSolver:
         """Add the bordered panels to kept solutions ``x0`` (c, m): ``(x, y)`` with y (c, w)."""
         if not self.has_border:
             return x0, np.zeros_like(border_rhs)
-        residual = border_rhs - np.einsum("kim,km->ki", self.rows_k, x0)
+        c = len(x0)
+        field_rows = np.broadcast_to(np.arange(c)[:, None], self.b_index.shape)
+        rows_x = (x0 @ self.border_rows.T)[field_rows, self.b_index]  # (c, w)
+        residual = np.where(self.b_mask, border_rhs - rows_x, 0.0)
         y = np.einsum("kij,kj->ki", self.schur_inverse, residual)
         y = np.where(self.b_mask, y, 0.0)
-        return x0 - np.einsum("kim,ki->km", self.z_k, y), y
+        spread = np.zeros((c, len(self.products)))
+        spread[field_rows[self.b_mask], self.b_index[self.b_mask]] = y[self.b_mask]
+        return x0 - self._without_own(spread @ self.products), y
