@@ -24,6 +24,7 @@ from panelnav.planners.geometry import (
     panel_arrays,
 )
 from panelnav.planners.panel import (
+    _INFLUENCE_CHUNK,
     TWO_PI,
     budget_terms,
     cross_influence_matrix,
@@ -405,21 +406,27 @@ def _normal_free_velocity(
     panels: PanelArrays, goals: np.ndarray, alphas: np.ndarray, uniform: float, strength: float
 ) -> np.ndarray:
     """(n, m) ``W``: robot k's free flow (uniform stream along ``alphas[k]`` plus the sink at
-    ``goals[k]``) at every control point, normal component, m/s."""
-    nx, ny = panels.normals[:, 0], panels.normals[:, 1]
-    dx = panels.midpoints[None, :, 0] - goals[:, 0:1]
-    dy = panels.midpoints[None, :, 1] - goals[:, 1:2]
-    across = dx * nx
-    across += dy * ny
-    dx *= dx
-    dy *= dy
-    dx += dy
-    with np.errstate(divide="ignore", invalid="ignore"):
-        across /= dx
-    across *= -strength / TWO_PI
+    ``goals[k]``) at every control point, normal component, m/s. Computed on runs of robots
+    whose work arrays stay in cache."""
+    n, m = len(goals), panels.count
     stream = np.column_stack([np.cos(alphas), np.sin(alphas)]) * uniform
-    across += stream @ panels.normals.T
-    return across
+    out = stream @ panels.normals.T
+    nx, ny = panels.normals[:, 0], panels.normals[:, 1]
+    step = max(1, _INFLUENCE_CHUNK // max(m, 1))
+    for first in range(0, n, step):
+        rows = slice(first, min(first + step, n))
+        dx = panels.midpoints[None, :, 0] - goals[rows, 0:1]
+        dy = panels.midpoints[None, :, 1] - goals[rows, 1:2]
+        across = dx * nx
+        across += dy * ny
+        dx *= dx
+        dy *= dy
+        dx += dy
+        with np.errstate(divide="ignore", invalid="ignore"):
+            across /= dx
+        across *= -strength / TWO_PI
+        out[rows] += across
+    return out
 
 
 def _log_ratio_and_angle(points: np.ndarray, panels: PanelArrays) -> tuple[np.ndarray, np.ndarray]:
@@ -427,8 +434,21 @@ def _log_ratio_and_angle(points: np.ndarray, panels: PanelArrays) -> tuple[np.nd
 
     The closed forms of :func:`~panelnav.planners.panel.log_distance_ratio` and
     :func:`~panelnav.planners.panel.subtended_angle` (points on a panel get ``β = +π``),
-    evaluated in place on (n, m) arrays.
+    evaluated in place on runs of points whose work arrays stay in cache.
     """
+    n, m = len(points), panels.count
+    log_ratio, beta = np.empty((n, m)), np.empty((n, m))
+    step = max(1, _INFLUENCE_CHUNK // max(m, 1))
+    for first in range(0, n, step):
+        rows = slice(first, min(first + step, n))
+        _log_ratio_and_angle_rows(points[rows], panels, log_ratio[rows], beta[rows])
+    return log_ratio, beta
+
+
+def _log_ratio_and_angle_rows(
+    points: np.ndarray, panels: PanelArrays, log_ratio: np.ndarray, beta: np.ndarray
+) -> None:
+    """:func:`_log_ratio_and_angle` of a run of points, into ``log_ratio`` and ``beta``."""
     tx, ty = panels.tangents[:, 0], panels.tangents[:, 1]
     length = panels.lengths
     rx = points[:, 0:1] - panels.starts[None, :, 0]
@@ -439,21 +459,20 @@ def _log_ratio_and_angle(points: np.ndarray, panels: PanelArrays) -> tuple[np.nd
     ry *= tx
     eta -= ry
     eta_sq = np.multiply(eta, eta, out=rx)
-    ratio = xi * xi
-    ratio += eta_sq
+    np.multiply(xi, xi, out=log_ratio)
+    log_ratio += eta_sq
     shifted = xi - length
     denominator = np.multiply(xi, shifted, out=xi)
     denominator += eta_sq
     shifted *= shifted
     shifted += eta_sq
-    ratio /= shifted
-    log_ratio = np.log(ratio, out=ratio)
+    log_ratio /= shifted
+    np.log(log_ratio, out=log_ratio)
     log_ratio *= 0.5
     on_panel = (eta == 0.0) & (denominator < 0.0)
     eta *= length
-    beta = np.arctan2(eta, denominator, out=eta)
+    np.arctan2(eta, denominator, out=beta)
     beta[on_panel] = math.pi
-    return log_ratio, beta
 
 
 def _induced_velocity(

@@ -104,7 +104,7 @@ def _partitioned_inverse(matrix: np.ndarray) -> np.ndarray | None:
     if s_inverse is None:
         return None
     x = a_inverse_b @ s_inverse
-    inverse = np.empty_like(matrix)
+    inverse = np.empty(matrix.shape, dtype=matrix.dtype)
     inverse[:half, :half] = a_inverse + x @ c_a_inverse
     inverse[:half, half:] = -x
     inverse[half:, :half] = -s_inverse @ c_a_inverse
@@ -113,9 +113,14 @@ def _partitioned_inverse(matrix: np.ndarray) -> np.ndarray | None:
 
 
 def factorise(panels: PanelArrays) -> PanelFactor:
-    """``J`` of ``panels`` and its inverse, from scratch (O(m³))."""
+    """``J`` of ``panels`` and its inverse, from scratch (O(m³)).
+
+    The inverse is that of ``Jᵀ``, transposed (a view): solvers use ``J⁻ᵀ`` row by row and
+    find it C-contiguous without a copy.
+    """
     matrix = influence_matrix(panels)
-    return PanelFactor(_panel_keys(panels), matrix, explicit_inverse(matrix))
+    inverse_t = explicit_inverse(matrix.T)
+    return PanelFactor(_panel_keys(panels), matrix, None if inverse_t is None else inverse_t.T)
 
 
 def _small_inverse(block: np.ndarray) -> np.ndarray | None:
