@@ -554,7 +554,9 @@ class PanelMethodPlanner:
         closes the passage it is in, and every other field then routes round the obstacle, often
         far away (paper Example 1: the second robot of the pair leaves for the end of the wall
         while the first is in the gap). Each candidate's field is solved again without these
-        blocking bodies; where the two directions differ by more than ``yield_angle_deg`` the
+        blocking bodies (block solver: from the cycle's inverse,
+        :func:`~panelnav.planners.field_updates.solve_fields_reduced`; local solver: on the
+        cycle's setup); where the two directions differ by more than ``yield_angle_deg`` the
         robot yields (holds this cycle) instead of taking the detour. Blocking robots never
         yield, so the passage always clears.
         """

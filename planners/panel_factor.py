@@ -1,10 +1,12 @@
 """The all-panel system matrix and its explicit inverse, updated rather than refactorised when a
 later system in the same control cycle shares most of its panels.
 
-Within one planning cycle the coordinator solves the fields more than once on nearly the same
-panels (the passage-yield test drops the few bodies that block a passage; goal proxies move only
-goals). Refactorising costs O(m³); removing ``r`` panels from a known inverse and bordering
-``e`` new ones on costs O(m² (r + e)):
+Within one planning cycle the coordinator may solve the fields more than once on nearly the
+same panels (goal proxies move only goals; the passage-yield test drops the few bodies that
+block a passage, and takes those fields from the cycle's inverse directly,
+:mod:`panelnav.planners.field_updates`, with this update as its fallback). Refactorising costs
+O(m³); removing ``r`` panels from a known inverse and bordering ``e`` new ones on costs
+O(m² (r + e)):
 
 - removal: with ``M⁻¹ = [[P, Q], [R, S]]`` (kept/removed), the kept block's inverse is
   ``P - Q S⁻¹ R``;
