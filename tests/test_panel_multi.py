@@ -445,6 +445,38 @@ def _blocked_gap_snapshot(extra: int) -> WorldSnapshot:
     return make_snapshot(positions, goals, static=wall)
 
 
+def _bench_layout() -> WorldSnapshot:
+    from panelnav.baselines.bench_planner import random_layout
+
+    return random_layout(100, np.random.default_rng([0, 100]))
+
+
+@pytest.mark.parametrize("layout", [_bench_layout, lambda: _blocked_gap_snapshot(14)])
+def test_passage_fields_from_the_cycle_inverse_match_fresh_solves(
+    layout, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # The block solver's passage-yield test takes the fields without the blocking bodies from
+    # the cycle's inverse; forcing its fallback (a fresh solve) gives the same plan.
+    import panelnav.planners.multi as multi
+    from panelnav.planners.field_updates import solve_fields_reduced
+
+    used = []
+
+    def counted(*args, **kwargs):
+        batch = solve_fields_reduced(*args, **kwargs)
+        used.append(batch is not None)
+        return batch
+
+    snapshot = layout()
+    monkeypatch.setattr(multi, "solve_fields_reduced", counted)
+    result = PanelMethodPlanner(PanelConfig.robust()).plan(snapshot)
+    assert used and used[-1]
+    monkeypatch.setattr(multi, "solve_fields_reduced", lambda *args, **kwargs: None)
+    fresh = PanelMethodPlanner(PanelConfig.robust()).plan(snapshot)
+    np.testing.assert_array_equal(result.diagnostics["yielded"], fresh.diagnostics["yielded"])
+    np.testing.assert_allclose(result.velocities, fresh.velocities, rtol=0, atol=1e-12)
+
+
 @pytest.mark.parametrize("solver", ["block", "local"])
 @pytest.mark.parametrize("extra", [0, 14])
 def test_a_robot_waits_for_a_passage_another_robot_blocks(solver: str, extra: int) -> None:
