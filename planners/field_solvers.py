@@ -391,8 +391,7 @@ def solve_fields_block_cycle(
             matrix, solver, border_cols, border_rows, border_diag, sets, own_mask, n_panels
         )
     elif condition_estimate == "global":
-        norm = np.abs(matrix).sum(axis=0).max() * np.abs(inverse).sum(axis=0).max()
-        condition = np.full(n, float(norm))
+        condition = np.full(n, _one_norm(matrix) * _one_norm(inverse))
     else:
         condition = np.full(n, np.nan)
     batch = FieldBatch(velocity, a_max, a, omega, condition, n_panels)
@@ -400,6 +399,26 @@ def solve_fields_block_cycle(
         problem, sets, factor, solver.inverse_t, w_products, l_product, log_ratio, beta
     )
     return batch, factor, cycle
+
+
+def _one_norm(matrix: np.ndarray) -> float:
+    """``max_j Σ_i |a_ij|``, read in cache-sized runs of rows (no temporary of the matrix's
+    size)."""
+    if matrix.size == 0:
+        return 0.0
+    by_rows = matrix.T if matrix.flags.f_contiguous else matrix  # column sums of matrix
+    transposed = by_rows is not matrix
+    step = max(1, _INFLUENCE_CHUNK // by_rows.shape[1])
+    buffer = np.empty((step, by_rows.shape[1]))
+    sums = np.zeros(by_rows.shape[1]) if not transposed else np.zeros(len(by_rows))
+    for first in range(0, len(by_rows), step):
+        rows = slice(first, min(first + step, len(by_rows)))
+        block = np.abs(by_rows[rows], out=buffer[: rows.stop - first])
+        if transposed:
+            sums[rows] = block.sum(axis=1)
+        else:
+            sums += block.sum(axis=0)
+    return float(sums.max())
 
 
 def _normal_free_velocity(

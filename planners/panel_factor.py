@@ -101,15 +101,20 @@ def _partitioned_inverse(matrix: np.ndarray) -> np.ndarray | None:
         return None
     a_inverse_b = a_inverse @ b
     c_a_inverse = c @ a_inverse
-    schur = d - c @ a_inverse_b
+    schur = c @ a_inverse_b
+    np.subtract(d, schur, out=schur)
     s_inverse = _partitioned_inverse(schur)
     if s_inverse is None:
         return None
-    x = a_inverse_b @ s_inverse
+    # The four blocks written in place (no temporaries of the block size).
     inverse = np.empty(matrix.shape, dtype=matrix.dtype)
-    inverse[:half, :half] = a_inverse + x @ c_a_inverse
-    inverse[:half, half:] = -x
-    inverse[half:, :half] = -s_inverse @ c_a_inverse
+    top_right, bottom_left = inverse[:half, half:], inverse[half:, :half]
+    np.matmul(a_inverse_b, s_inverse, out=top_right)  # X = A⁻¹ B S⁻¹
+    np.matmul(top_right, c_a_inverse, out=inverse[:half, :half])
+    inverse[:half, :half] += a_inverse
+    np.negative(top_right, out=top_right)
+    np.matmul(s_inverse, c_a_inverse, out=bottom_left)
+    np.negative(bottom_left, out=bottom_left)
     inverse[half:, half:] = s_inverse
     return inverse
 
