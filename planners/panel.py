@@ -298,11 +298,11 @@ def _influence_rows(
     # into +0.0, for which atan2 gives +π.
     eta += 0.0
     beta = np.arctan2(eta, denominator, out=out)
-    log_ratio *= np.matmul(normals, np.swapaxes(tangents, 1, 2))  # t_j . n_i
-    log_ratio *= 0.5
-    beta *= np.matmul(normals, np.swapaxes(source_normals, 1, 2))  # n_j . n_i
+    # The factors 1/2 (of the log of the squared ratio) and 1/2π ride on the normals.
+    scaled = normals * (1.0 / TWO_PI)
+    log_ratio *= np.matmul(0.5 * scaled, np.swapaxes(tangents, 1, 2))  # (t_j . n_i) / 4π
+    beta *= np.matmul(scaled, np.swapaxes(source_normals, 1, 2))  # (n_j . n_i) / 2π
     beta += log_ratio
-    beta *= 1.0 / TWO_PI
     beta[own_panel] = 0.5
 
 
