@@ -473,17 +473,21 @@ def _cross_influence(
 ) -> np.ndarray:
     """(m_t, m_s) single-precision entries of ``J`` (:func:`_entries`) of control points
     (m_t, 2) against panels (m_s, 2), with the longer of the two axes innermost
-    (``by_target``: the targets)."""
+    (``by_target``: the targets), in cache-sized runs of the outer axis."""
     target, source = _panel_terms(mids, normals, starts, ends)
-    if by_target:
-        out = np.empty((len(source[0]), len(target[0])), dtype=np.float32)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            _entries(tuple(x[None, :] for x in target), tuple(x[:, None] for x in source), out)
-        return out.T
-    out = np.empty((len(target[0]), len(source[0])), dtype=np.float32)
+    inner, outer = (target, source) if by_target else (source, target)
+    out = np.empty((len(outer[0]), len(inner[0])), dtype=np.float32)
+    step = max(1, KERNEL_CHUNK // max(len(inner[0]), 1))
     with np.errstate(divide="ignore", invalid="ignore"):
-        _entries(tuple(x[:, None] for x in target), tuple(x[None, :] for x in source), out)
-    return out
+        for lo in range(0, len(out), step):
+            k = slice(lo, lo + step)
+            rows = tuple(x[k, None] for x in outer)
+            cols = tuple(x[None, :] for x in inner)
+            if by_target:
+                _entries(cols, rows, out[k])
+            else:
+                _entries(rows, cols, out[k])
+    return out.T if by_target else out
 
 
 def _block_influence(target: np.ndarray, source: np.ndarray) -> np.ndarray:
