@@ -382,8 +382,9 @@ class PanelMethodPlanner:
 
         ``prior``: for the block solver, the all-panel factor of an earlier solve in this
         cycle, updated instead of refactorised where the panels agree. The factor used is kept
-        in :attr:`last_factor`; for the local solver, the problem, its
-        :func:`~panelnav.planners.local_fields.local_setup` and its
+        in :attr:`last_factor` and the solve's products in :attr:`last_cycle`
+        (:class:`~panelnav.planners.field_solvers.BlockCycle`); for the local solver, the
+        problem, its :func:`~panelnav.planners.local_fields.local_setup` and its
         :func:`~panelnav.planners.local_fields.exact_sets` in :attr:`last_local`.
         """
         self.last_factor: PanelFactor | None = None
