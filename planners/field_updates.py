@@ -61,10 +61,9 @@ def solve_fields_reduced(
         :data:`~panelnav.planners.panel_factor.MAX_UPDATE_GROWTH`, or a result is not finite.
         The caller then solves ``problem`` afresh.
     """
-    fields = np.asarray(fields, dtype=int)
+    fields = np.asarray(fields, dtype=int).reshape(-1)
     c = problem.n_fields
-    if len(fields) != c:
-        raise ValueError(f"fields: {len(fields)} entries for {c} fields of the problem")
+    _check_fields(cycle, problem, fields)
     old = cycle.sets
     m = old.base.count
     if c == 0:
@@ -149,6 +148,31 @@ def solve_fields_reduced(
         return None
     condition = np.full(c, np.nan)
     return FieldBatch(velocity, a_max, a, omega, condition, n_panels)
+
+
+def _check_fields(cycle: BlockCycle, problem: FieldProblem, fields: np.ndarray) -> None:
+    """Raise unless ``fields`` maps ``problem``'s fields onto the cycle's with the same robot
+    positions, goals and field parameters (the cycle's products depend on them)."""
+    c, n = problem.n_fields, cycle.problem.n_fields
+    if len(fields) != c:
+        raise ValueError(f"fields: {len(fields)} entries for {c} fields of the problem")
+    if c and (fields.min() < 0 or fields.max() >= n):
+        raise ValueError(
+            f"fields: indices must lie in [0, {n}), got {fields.min()}..{fields.max()}"
+        )
+    old = cycle.problem
+    same = np.array_equal(problem.positions, old.positions[fields]) and np.array_equal(
+        problem.goals, old.goals[fields]
+    )
+    if not same:
+        raise ValueError("fields: the problem's positions and goals differ from the cycle's fields")
+    parameters = ("uniform_speed", "goal_strength", "ratio")
+    for name in parameters:
+        if getattr(problem, name) != getattr(old, name):
+            raise ValueError(
+                f"problem.{name} = {getattr(problem, name)} differs from the cycle's "
+                f"{getattr(old, name)}"
+            )
 
 
 def _padded_values(values: np.ndarray, index: np.ndarray, mask: np.ndarray) -> np.ndarray:

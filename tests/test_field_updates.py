@@ -110,3 +110,7 @@ def test_fields_must_match_the_problem() -> None:
     reduced, fields = _without(problem, np.array([6]))
     with pytest.raises(ValueError, match="fields"):
         solve_fields_reduced(cycle, reduced, fields[:-1])
+    with pytest.raises(ValueError, match="indices"):
+        solve_fields_reduced(cycle, reduced, fields + 100)
+    with pytest.raises(ValueError, match="positions and goals"):
+        solve_fields_reduced(cycle, reduced, fields[::-1])
