@@ -36,6 +36,7 @@ from typing import Any  # noqa: E402
 import numpy as np  # noqa: E402
 
 from panelnav.envs.snapshot import WorldSnapshot, rectangle_corners  # noqa: E402
+from panelnav.planners.memory import retain_freed_memory  # noqa: E402
 from panelnav.planners.multi import (  # noqa: E402
     FieldBatch,
     FieldProblem,
@@ -78,6 +79,9 @@ class Args:
     clock: str = "wall"
     """``"wall"``: elapsed time; ``"cpu"``: this process's CPU time (less sensitive to other
     load on the machine, since BLAS runs on one thread)."""
+    retain_memory: bool = True
+    """Keep freed heap memory for reuse (:func:`~panelnav.planners.memory.retain_freed_memory`)
+    for every solver timed; ``--default-malloc`` leaves the C library's defaults."""
 
 
 def parse_args(argv: list[str] | None = None) -> Args:
@@ -97,6 +101,11 @@ def parse_args(argv: list[str] | None = None) -> Args:
     parser.add_argument("--goal-neighbours", type=int, default=defaults.goal_neighbours)
     parser.add_argument("--seed", type=int, default=defaults.seed)
     parser.add_argument("--clock", choices=("wall", "cpu"), default=defaults.clock)
+    parser.add_argument(
+        "--default-malloc",
+        action="store_true",
+        help="leave glibc's allocator settings (large temporaries then page-fault every cycle)",
+    )
     ns = parser.parse_args(argv)
     return Args(
         sizes=ns.sizes,
@@ -109,6 +118,7 @@ def parse_args(argv: list[str] | None = None) -> Args:
         goal_neighbours=ns.goal_neighbours,
         seed=ns.seed,
         clock=ns.clock,
+        retain_memory=not ns.default_malloc,
     )
 
 
@@ -223,6 +233,13 @@ def main(argv: list[str] | None = None) -> None:
         )
     )
     print(_thread_note())
+    if args.retain_memory and retain_freed_memory():
+        print(
+            "allocator: freed memory kept for reuse (glibc mallopt: mmap threshold 32 MiB, "
+            "trim threshold 128 MiB; --default-malloc to leave the defaults)"
+        )
+    else:
+        print("allocator: C library defaults")
     with contextlib.suppress(OSError):
         load = os.getloadavg()
         print(f"machine load average (1, 5, 15 min): {load[0]:.1f} {load[1]:.1f} {load[2]:.1f}")

@@ -620,6 +620,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help(sys.stderr)
         return EXIT_USAGE
+    # Planning cycles allocate megabyte temporaries; keep freed memory for reuse.
+    from panelnav.planners.memory import retain_freed_memory
+
+    retain_freed_memory()
     from panelnav.baselines.policies import PolicyError
     from panelnav.baselines.suites import SuiteError
     from panelnav.envs.scenario import ScenarioError
