@@ -3,9 +3,10 @@
 A planning cycle allocates and frees many arrays of a megabyte or more (the all-panel matrix
 and its inverse, per-robot right-hand sides). With glibc's default settings an allocation of
 that size is a fresh ``mmap`` (or the heap top is trimmed after the free), so every cycle
-touches new pages: about 2000 page faults per cycle at 100 robots, 2-4 ms of it on this
-machine class (page faults are dear in virtual machines). :func:`retain_freed_memory` raises
-glibc's mmap and trim thresholds so that freed memory stays in the process and is reused.
+touches new pages: about 2000 page faults per cycle at 100 robots (exact solver) and 3300 at
+1000 (local solver), 8-10 % of the cycle in the virtual machines we measured on, where page
+faults are dear. :func:`retain_freed_memory` raises glibc's mmap and trim thresholds so that
+freed memory stays in the process and is reused.
 
 It changes the allocator of the whole process, so the library never calls it on its own; the
 ``panelnav`` command line and the benchmarks do, and a research script may.
