@@ -451,7 +451,25 @@ def _bench_layout() -> WorldSnapshot:
     return random_layout(100, np.random.default_rng([0, 100]))
 
 
-@pytest.mark.parametrize("layout", [_bench_layout, lambda: _blocked_gap_snapshot(14)])
+def _gap_blocked_by_a_mover() -> WorldSnapshot:
+    """The blocked gap with a slow moving obstacle in the gap instead of robot 0."""
+    snapshot = _blocked_gap_snapshot(14)
+    positions = snapshot.positions.copy()
+    positions[0] = (0.0, -3.0)
+    moved = make_snapshot(positions, snapshot.goals, static=snapshot.static_polygons)
+    mover = box(-0.15, -0.15, 0.15, 0.15)
+    return WorldSnapshot(
+        **{
+            **moved.__dict__,
+            "moving_polygons": (mover,),
+            "moving_velocities": np.array([[0.0, 0.01]]),
+        }
+    )
+
+
+@pytest.mark.parametrize(
+    "layout", [_bench_layout, lambda: _blocked_gap_snapshot(14), _gap_blocked_by_a_mover]
+)
 def test_passage_fields_from_the_cycle_inverse_match_fresh_solves(
     layout, monkeypatch: pytest.MonkeyPatch
 ) -> None:
