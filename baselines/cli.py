@@ -612,6 +612,11 @@ def build_parser(argv: Sequence[str] | None = None) -> argparse.ArgumentParser:
     return parser
 
 
+PLANNING_COMMANDS = ("run", "bench")
+"""Subcommands that run planners episode after episode: they keep freed heap memory for reuse
+(:func:`panelnav.planners.memory.retain_freed_memory`)."""
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``panelnav`` console script; returns the exit code."""
     argv = list(sys.argv[1:] if argv is None else argv)
@@ -620,10 +625,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help(sys.stderr)
         return EXIT_USAGE
-    # Planning cycles allocate megabyte temporaries; keep freed memory for reuse.
-    from panelnav.planners.memory import retain_freed_memory
+    if args.command in PLANNING_COMMANDS:
+        # Planning cycles allocate megabyte temporaries; keep freed memory for reuse.
+        from panelnav.planners.memory import retain_freed_memory
 
-    retain_freed_memory()
+        retain_freed_memory()
     from panelnav.baselines.policies import PolicyError
     from panelnav.baselines.suites import SuiteError
     from panelnav.envs.scenario import ScenarioError

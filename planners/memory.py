@@ -9,7 +9,8 @@ faults are dear. :func:`retain_freed_memory` raises glibc's mmap and trim thresh
 freed memory stays in the process and is reused.
 
 It changes the allocator of the whole process, so the library never calls it on its own; the
-``panelnav`` command line and the benchmarks do, and a research script may.
+``panelnav run`` and ``panelnav bench`` commands and the planner benchmark do, and a research
+script may.
 """
 
 from __future__ import annotations
