@@ -100,12 +100,11 @@ def solve_fields_reduced(
     solver = _ReducedSolver(cycle, np.flatnonzero(lost), o_index, o_mask, removed)
     if not solver.ok:
         return None
-    # W and L together: (c, 2, m) right-hand-side products, (c, 2, w) on the bordered panels.
-    products = np.empty((c, 2, m))
-    products[:, 0] = cycle.w_products[fields]
-    products[:, 1] = cycle.l_product
-    x = solver.kept(products)
-    border_rhs = np.zeros((c, 2, b_index.shape[1]))
+    g_w = cycle.w_products[fields]
+    x_w = solver.kept(g_w)
+    x_l = solver.kept(np.broadcast_to(cycle.l_product, (c, m)))
+    w_border = np.zeros((c, b_index.shape[1]))
+    l_border = np.zeros_like(w_border)
     if added.count:
         free = _free_velocity_batch(
             added.midpoints[b_index],
@@ -114,14 +113,12 @@ def solve_fields_reduced(
             problem.uniform_speed,
             problem.goal_strength,
         )
-        w_border = np.einsum("kwi,kwi->kw", free, added.normals[b_index])
-        border_rhs[:, 0] = np.where(b_mask, w_border, 0.0)
-        border_rhs[:, 1] = np.where(b_mask, added.lengths[b_index], 0.0)
+        w_border = np.where(b_mask, np.einsum("kwi,kwi->kw", free, added.normals[b_index]), 0.0)
+        l_border = np.where(b_mask, added.lengths[b_index], 0.0)
         if not solver.border(added, b_index, b_mask):
             return None
-    x, y = solver.bordered(x, border_rhs)
-    x_w, x_l, y_w, y_l = x[:, 0], x[:, 1], y[:, 0], y[:, 1]
-    l_border = border_rhs[:, 1]
+    x_w, y_w = solver.bordered(x_w, w_border)
+    x_l, y_l = solver.bordered(x_l, l_border)
     lengths = old.base.lengths
     lkw = x_w @ lengths + np.einsum("kw,kw->k", y_w, l_border)
     lkl = x_l @ lengths + np.einsum("kw,kw->k", y_l, l_border)
@@ -249,8 +246,7 @@ class _ReducedSolver:
         self.lost_inverse_t = lost_inverse[0].T
         # Columns of G' on each field's own panels, (c, w, m), and S = G'_OO.
         own = self._without_lost(inverse_t[o_index])
-        own *= o_mask[..., None]
-        self.own_columns = own
+        self.own_columns = np.where(o_mask[..., None], own, 0.0)
         block = np.take_along_axis(self.own_columns, o_index[:, None, :], axis=2)
         inverse = _padded_inverse_checked(block.transpose(0, 2, 1), o_mask)
         if inverse is None:
@@ -263,23 +259,18 @@ class _ReducedSolver:
         """``G' h`` from ``y = G h`` (..., m), a new array."""
         if len(self.lost) == 0:
             return y.copy()
-        flat = y.reshape(-1, y.shape[-1])
-        flat = flat - (flat[:, self.lost] @ self.lost_inverse_t) @ self.lost_columns
-        return flat.reshape(y.shape)
+        return y - (y[..., self.lost] @ self.lost_inverse_t) @ self.lost_columns
 
     def kept(self, y: np.ndarray) -> np.ndarray:
-        """From ``y = G h`` (c, t, m), t right-hand sides per field, to ``J_KK⁻¹ h_K``, zero on
-        the removed panels."""
+        """From ``y = G h`` (c, m) to ``J_KK⁻¹ h_K``, zero on the removed panels."""
         return self._without_own(self._without_lost(y))
 
     def _without_own(self, y: np.ndarray) -> np.ndarray:
-        """From ``y = G' h`` (c, t, m) to ``J_KK⁻¹ h_K``, zero on the removed panels (in
-        place)."""
-        removed = np.take_along_axis(y, self.o_index[:, None, :], axis=2)
-        removed *= self.o_mask[:, None, :]
-        coefficient = removed @ self.own_inverse.transpose(0, 2, 1)  # (c, t, o)
-        y -= coefficient @ self.own_columns
-        y *= self.keep[:, None, :]
+        """From ``y = G' h`` (c, m) to ``J_KK⁻¹ h_K``, zero on the removed panels (in place)."""
+        removed = np.where(self.o_mask, y[self.rows, self.o_index], 0.0)
+        coefficient = np.einsum("crs,cs->cr", self.own_inverse, removed)
+        y -= np.einsum("cr,crm->cm", coefficient, self.own_columns)
+        y *= self.keep
         return y
 
     def border(self, added: PanelArrays, b_index: np.ndarray, b_mask: np.ndarray) -> bool:
@@ -309,16 +300,15 @@ class _ReducedSolver:
         return True
 
     def bordered(self, x0: np.ndarray, border_rhs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Add the bordered panels to kept solutions ``x0`` (c, t, m) with right-hand sides
-        ``border_rhs`` (c, t, w) on them: ``(x, y)``, y (c, t, w)."""
+        """Add the bordered panels to kept solutions ``x0`` (c, m): ``(x, y)`` with y (c, w)."""
         if not self.has_border:
             return x0, np.zeros_like(border_rhs)
-        index = np.broadcast_to(self.b_index[:, None, :], border_rhs.shape)
-        rows_x = np.take_along_axis(x0 @ self.border_rows.T, index, axis=2)  # (c, t, w)
-        residual = np.where(self.b_mask[:, None, :], border_rhs - rows_x, 0.0)
-        y = residual @ self.schur_inverse.transpose(0, 2, 1)
-        y *= self.b_mask[:, None, :]
-        spread = np.zeros((*border_rhs.shape[:2], len(self.products)))
-        field, rhs, slot = np.nonzero(np.broadcast_to(self.b_mask[:, None, :], y.shape))
-        spread[field, rhs, self.b_index[field, slot]] = y[field, rhs, slot]
+        c = len(x0)
+        field_rows = np.broadcast_to(np.arange(c)[:, None], self.b_index.shape)
+        rows_x = (x0 @ self.border_rows.T)[field_rows, self.b_index]  # (c, w)
+        residual = np.where(self.b_mask, border_rhs - rows_x, 0.0)
+        y = np.einsum("kij,kj->ki", self.schur_inverse, residual)
+        y = np.where(self.b_mask, y, 0.0)
+        spread = np.zeros((c, len(self.products)))
+        spread[field_rows[self.b_mask], self.b_index[self.b_mask]] = y[self.b_mask]
         return x0 - self._without_own(spread @ self.products), y
