@@ -192,7 +192,8 @@ class _RemovedBlockSolver:
         return index, mask, rows
 
     def remove_block(self, y: np.ndarray, robot: np.ndarray) -> np.ndarray:
-        """From ``y = M⁻¹ x̃`` to ``(P - Q S⁻¹ R) x`` (spec §4), zero on the own panels."""
+        """From ``y = M⁻¹ x`` to ``(P - Q S⁻¹ R) x`` (spec §4), zero on the own panels; x's own
+        entries do not matter (in place)."""
         index, mask, rows = self._own(robot)
         removed = np.where(mask, y[rows, index], 0.0)
         coefficient = np.einsum("crs,cs->cr", self.own_block_inverse[robot], removed)
