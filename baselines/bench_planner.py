@@ -12,8 +12,10 @@ robots 0.20 × 0.15 m with random headings, robust configuration. For every size
 
 It also reports the approximation's direction error against the exact field, over the fields
 the planner follows and over those whose goal is not against another body
-(:func:`goal_against_body`). BLAS runs on one thread. Times are the minimum over ``--repeats``
-runs; nothing is asserted (machine dependent).
+(:func:`goal_against_body`). BLAS runs on one thread, and freed heap memory is kept for reuse
+(:func:`~panelnav.planners.memory.retain_freed_memory`; ``--default-malloc`` leaves the C
+library's settings) for every solver timed, naive included. Times are the minimum over
+``--repeats`` runs; nothing is asserted (machine dependent).
 """
 
 from __future__ import annotations
