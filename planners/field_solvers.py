@@ -101,12 +101,16 @@ def _padded_groups(owner: np.ndarray, n_groups: int) -> tuple[np.ndarray, np.nda
     return index, mask
 
 
-def _padded_inverse(blocks: np.ndarray, mask: np.ndarray) -> np.ndarray:
-    """Inverses of (G, w, w) blocks whose rows/columns outside ``mask`` are replaced by identity."""
+def _identity_padded(blocks: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """(G, w, w) blocks with their rows/columns outside ``mask`` (G, w) replaced by identity."""
     pair = mask[:, :, None] & mask[:, None, :]
     eye = np.eye(blocks.shape[-1], dtype=bool)[None]
-    filled = np.where(pair, blocks, np.where(eye, 1.0, 0.0))
-    return np.linalg.inv(filled)
+    return np.where(pair, blocks, np.where(eye, 1.0, 0.0))
+
+
+def _padded_inverse(blocks: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """Inverses of (G, w, w) blocks whose rows/columns outside ``mask`` are replaced by identity."""
+    return np.linalg.inv(_identity_padded(blocks, mask))
 
 
 class _RemovedBlockSolver:

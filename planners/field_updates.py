@@ -22,6 +22,7 @@ import numpy as np
 
 from panelnav.planners.field_solvers import (
     BlockCycle,
+    _identity_padded,
     _induced_velocity,
     _padded_groups,
 )
@@ -38,7 +39,12 @@ from panelnav.planners.panel import (
     influence_matrix,
     paired_velocity_influence,
 )
-from panelnav.planners.panel_factor import MAX_UPDATE_FRACTION, MAX_UPDATE_GROWTH
+from panelnav.planners.panel_factor import (
+    MAX_UPDATE_FRACTION,
+    MAX_UPDATE_GROWTH,
+    _panel_keys,
+    match_keys,
+)
 
 
 def solve_fields_reduced(
@@ -69,8 +75,8 @@ def solve_fields_reduced(
     if c == 0:
         return None
     sets = robot_panel_sets(problem)
-    in_base = _find(cycle.factor.keys, sets.base)  # (m',) old index or -1
-    if np.any(_find(cycle.factor.keys, sets.exposed) >= 0):
+    in_base = match_keys(cycle.factor.keys, _panel_keys(sets.base))  # (m',) old index or -1
+    if np.any(match_keys(cycle.factor.keys, _panel_keys(sets.exposed)) >= 0):
         return None  # a panel exposed only now lies on the old base: not this case
     lost = np.ones(m, dtype=bool)
     lost[in_base[in_base >= 0]] = False
@@ -182,30 +188,12 @@ def _padded_values(values: np.ndarray, index: np.ndarray, mask: np.ndarray) -> n
     return np.where(mask, values[index], 0)
 
 
-def _find(keys: np.ndarray, panels: PanelArrays) -> np.ndarray:
-    """(count,) row of ``keys`` (start and end points, (m, 4)) equal to each panel's, or -1.
-
-    Rows are compared as raw bytes (a sorted search), like the factor update matches panels.
-    """
-    row = np.dtype((np.void, keys.dtype.itemsize * 4))
-    known = np.ascontiguousarray(keys).view(row).ravel()
-    query = np.ascontiguousarray(np.concatenate([panels.starts, panels.ends], axis=1))
-    query = query.view(row).ravel()
-    if len(known) == 0 or len(query) == 0:
-        return np.full(len(query), -1)
-    order = np.argsort(known, kind="stable")
-    position = np.minimum(np.searchsorted(known[order], query), len(known) - 1)
-    return np.where(known[order][position] == query, order[position], -1)
-
-
 def _padded_inverse_checked(blocks: np.ndarray, mask: np.ndarray) -> np.ndarray | None:
     """Inverses of (c, w, w) blocks with identity outside ``mask``; None if one is singular or
     amplifies by more than ``MAX_UPDATE_GROWTH`` (1-norm condition)."""
     if blocks.shape[-1] == 0:
         return blocks.copy()
-    pair = mask[:, :, None] & mask[:, None, :]
-    eye = np.eye(blocks.shape[-1], dtype=bool)[None]
-    filled = np.where(pair, blocks, np.where(eye, 1.0, 0.0))
+    filled = _identity_padded(blocks, mask)
     try:
         inverse = np.linalg.inv(filled)
     except np.linalg.LinAlgError:

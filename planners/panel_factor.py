@@ -53,6 +53,21 @@ def _panel_keys(panels: PanelArrays) -> np.ndarray:
     return np.ascontiguousarray(np.concatenate([panels.starts, panels.ends], axis=1))
 
 
+def match_keys(known: np.ndarray, query: np.ndarray) -> np.ndarray:
+    """(q,) row of ``known`` (m, 4) equal to each row of ``query`` (q, 4), or -1.
+
+    Panel keys (start and end points) are compared as raw bytes, by a sorted search.
+    """
+    row = np.dtype((np.void, known.dtype.itemsize * known.shape[1]))
+    known_rows = np.ascontiguousarray(known).view(row).ravel()
+    query_rows = np.ascontiguousarray(query, dtype=known.dtype).view(row).ravel()
+    if len(known_rows) == 0 or len(query_rows) == 0:
+        return np.full(len(query_rows), -1)
+    order = np.argsort(known_rows, kind="stable")
+    position = np.minimum(np.searchsorted(known_rows[order], query_rows), len(known_rows) - 1)
+    return np.where(known_rows[order][position] == query_rows, order[position], -1)
+
+
 RECURSION_MIN_SIZE = 160
 """Below this size :func:`explicit_inverse` hands the matrix to LAPACK directly."""
 
@@ -157,8 +172,7 @@ def panel_factor(panels: PanelArrays, prior: PanelFactor | None = None) -> Panel
         return factorise(panels)
     if keys.shape == prior.keys.shape and np.array_equal(keys, prior.keys):
         return prior
-    old_index = {row.tobytes(): i for i, row in enumerate(prior.keys)}
-    found = np.array([old_index.get(row.tobytes(), -1) for row in keys], dtype=int)
+    found = match_keys(prior.keys, keys)
     common_new = np.flatnonzero(found >= 0)
     added_new = np.flatnonzero(found < 0)
     common_old = found[common_new]

@@ -122,3 +122,14 @@ def test_fields_solved_with_a_prior_equal_fresh_ones() -> None:
     np.testing.assert_allclose(
         batch.total_source_strength, fresh.total_source_strength, rtol=1e-10, atol=1e-12
     )
+
+
+def test_panel_keys_are_matched_by_their_exact_end_points() -> None:
+    from panelnav.planners.panel_factor import match_keys
+
+    rng = np.random.default_rng(5)
+    known = rng.uniform(-1, 1, (50, 4))
+    query = np.concatenate([known[[7, 0, 49]], known[[3]] + 1e-15, rng.uniform(-1, 1, (2, 4))])
+    np.testing.assert_array_equal(match_keys(known, query), [7, 0, 49, -1, -1, -1])
+    assert match_keys(known[:0], query).tolist() == [-1] * 6
+    assert len(match_keys(known, query[:0])) == 0
