@@ -56,11 +56,31 @@ class _FarField:
     dw1: np.ndarray  # (n,) its derivative, dimensionless
     sink_w0: np.ndarray  # (n,) the goal sink's part of w0 (the dipoles in its stream), m/s
     sink_dw0: np.ndarray  # (n,) its derivative, 1/s
+    sink_lkw: np.ndarray  # (n,) the goal sink's part of lkw, m²/s
 
     def plus(self, w0: np.ndarray, dw0: np.ndarray, w1: np.ndarray, dw1: np.ndarray) -> _FarField:
         """The far field with more terms added to the velocities (budget sums unchanged)."""
         return dataclasses.replace(
             self, w0=self.w0 + w0, dw0=self.dw0 + dw0, w1=self.w1 + w1, dw1=self.dw1 + dw1
+        )
+
+    def with_goal_sink(self, extra: np.ndarray, strength: float) -> _FarField:
+        """The far field when the far bodies see a sink of ``strength + extra`` (n,) at the goal
+        instead of the goal's own ``strength`` (m²/s): the goal sink's parts scale with it.
+
+        The bodies right at the goal (the local solver's goal group) take strengths of several
+        times ``g`` when the goal lies against one of them (the panels nearest the sink see its
+        singular stream); their net strength is a second sink at the goal for every far body.
+        """
+        scale = np.asarray(extra, dtype=float) / strength
+        return dataclasses.replace(
+            self,
+            lkw=self.lkw + scale * self.sink_lkw,
+            w0=self.w0 + scale * self.sink_w0,
+            dw0=self.dw0 + scale * self.sink_dw0,
+            sink_w0=(1.0 + scale) * self.sink_w0,
+            sink_dw0=(1.0 + scale) * self.sink_dw0,
+            sink_lkw=(1.0 + scale) * self.sink_lkw,
         )
 
     def sink_only(self) -> _FarField:
@@ -605,7 +625,7 @@ def _far_field(problem: FieldProblem, bodies: _FarBodies, excluded: np.ndarray) 
     far_lkl = bodies.kappa.sum() - np.where(taken, bodies.kappa[safe], 0.0).sum(axis=1)
     far_mu = bodies.mu.sum() - np.where(taken, bodies.mu[safe], 0.0).sum(axis=1)
     far_lkw = (np.conj(far_mu) * stream).real + lkw_sink
-    return _FarField(far_lkw, far_lkl, w0, dw0, w1, dw1, sink_w0, sink_dw0)
+    return _FarField(far_lkw, far_lkl, w0, dw0, w1, dw1, sink_w0, sink_dw0, lkw_sink)
 
 
 def _far_excluded(
@@ -626,7 +646,7 @@ def _far(problem: FieldProblem, bodies: _FarBodies, excluded: np.ndarray) -> _Fa
     """The far field of every robot from the far ``bodies`` but the ``excluded`` ones."""
     if len(bodies.centres) == 0:
         n = problem.n_fields
-        return _FarField(np.zeros(n), np.zeros(n), *[np.zeros(n, dtype=complex)] * 6)
+        return _FarField(np.zeros(n), np.zeros(n), *[np.zeros(n, dtype=complex)] * 6, np.zeros(n))
     return _far_field(problem, bodies, excluded)
 
 

@@ -1091,7 +1091,9 @@ def solve_fields_local(
       group;
     - every other robot body is the far field of its isolated solution: a source
       ``μ_b·w - a κ_b`` and a dipole ``D_b (w + a f_b)``, with ``w`` robot k's free stream at
-      the body and ``f_b`` the outflow of all other bodies there; the sums run over square
+      the body and ``f_b`` the outflow of all other bodies there. In ``w`` the goal bodies'
+      net strength joins the goal sink (``far_field._FarField.with_goal_sink``): a goal
+      against one of them gives it strengths of several times ``g``. The sums run over square
       cells (``far_field._far_field``). The near and goal groups see the far field
       linearised about the robot; the obstacle block, which reaches farther, sees its
       goal-free part body by body (``far_field._block_far``) and its goal sink's part
@@ -1109,14 +1111,16 @@ def solve_fields_local(
     half of the time is the near group (the batched 28 × 28 solves and the body-pair blocks), a
     quarter the far field; ``baselines.bench_planner`` times whole planning cycles.
 
-    Measured error against :func:`solve_fields_block` (benchmark layouts, fields the
-    coordinator follows, 200 robots, 30 layouts, 5229 fields), with 7 + 4 neighbours (the
-    defaults): median direction error 0.71°, p99 4.0°, max 12.7°; with 8 + 4: 0.69°, 3.8°,
-    11.0°, for 8 % more time at 1000 robots. The fields above 10° have their goal against
-    another robot's body (``baselines.bench_planner.goal_against_body``: the bodies' net
-    response to the free flow outweighs the goal sink); over the others the maximum is 6.4°
-    (7.0° with 8 + 4). Before robots stuck to obstacles joined the block and the block saw
-    the far field body by body, 8 + 4 gave median 0.93°, max 19.5° on the bench's 10 layouts.
+    Measured error against :func:`solve_fields_block` (the benchmark's error layouts for
+    seeds 0-11 of ``baselines.bench_planner``: 200 robots, 120 layouts, 20817 fields the
+    coordinator follows), with 7 + 4 neighbours (the defaults): median direction error
+    0.71°, p90 2.1°, p99 3.9°, 16 fields above 7° and 5 above 10°; before the far bodies saw
+    the goal bodies' net strength, 0.71°, 2.1°, 4.0°, 21 and 9. The largest, 56°, is one field
+    whose goal is against another robot's body and whose velocity nearly cancels at the
+    robot (|u| = 0.19 U; 1 % more ``a`` turns it by 13°). Over the fields whose goal is not
+    against a body (``baselines.bench_planner.goal_against_body``) the maximum is 11.9°.
+    Before robots stuck to obstacles joined the block and the block saw the far field body by
+    body, 8 + 4 gave median 0.93°, max 19.5° on the bench's 10 layouts.
 
     Args:
         problem: the fields to solve.
@@ -1161,9 +1165,14 @@ def solve_fields_local(
     obstacles = _obstacles(
         setup.obstacle_block, table, setup.anchored, problem.robot_body, exact, dropped
     )
-    # Bodies near the goal, each on its own; their field joins the far field of the near group.
+    # Bodies near the goal, each on its own; their field joins the far field of the near group,
+    # and their net strength (push part aside: every far body's push stream has it) joins the
+    # goal sink that the far bodies see.
     g_starts, g_ends, g_mask, g_lengths, g_solved = _goal_bodies(problem, shapes, goal, far)
     gw, gdw = _panel_velocity(g_starts, g_ends, g_mask, g_solved, problem.positions)
+    far = far.with_goal_sink(
+        np.einsum("km,km->k", g_lengths, g_solved[..., 0]), problem.goal_strength
+    )
     near_far = far.plus(gw[:, 0], gdw[:, 0], gw[:, 1], gdw[:, 1])
     # Obstacles: free stream, far field and the goal bodies' panels.
     o_index = obstacles.index

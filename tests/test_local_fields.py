@@ -421,6 +421,48 @@ def test_far_field_cells_match_pair_sums() -> None:
     np.testing.assert_allclose(cells.lkl, weight @ bodies.kappa, rtol=1e-9)
 
 
+def test_a_stronger_goal_sink_scales_the_sink_parts_of_the_far_field() -> None:
+    # with_goal_sink(extra) is the far field of a goal sink of g + extra for the far bodies:
+    # the sink's parts are linear in its strength, the rest does not see it.
+    problem = problem_of(random_layout(120, np.random.default_rng(3)))
+    setup = local_fields.local_setup(problem)
+    near, goal = local_fields.exact_sets(problem, 7, 4, setup)
+    robot_index = np.full(len(problem.bodies), -1)
+    robot_index[setup.loose] = np.arange(len(setup.far_bodies.centres))
+    excluded = np.concatenate([near, goal, problem.robot_body[:, None]], axis=1)
+    excluded = np.where(excluded >= 0, robot_index[np.maximum(excluded, 0)], -1)
+    base = far_field._far_field(problem, setup.far_bodies, excluded)
+    extra = 45.0
+    stronger = far_field._far_field(
+        dataclasses.replace(problem, goal_strength=problem.goal_strength + extra),
+        setup.far_bodies,
+        excluded,
+    )
+    scaled = base.with_goal_sink(np.full(problem.n_fields, extra), problem.goal_strength)
+    for name in ("w0", "dw0", "sink_w0", "sink_dw0", "lkw", "w1", "dw1", "lkl"):
+        expected = getattr(stronger, name)
+        atol = 1e-5 * max(np.abs(expected).max(), 1e-12)
+        np.testing.assert_allclose(getattr(scaled, name), expected, rtol=1e-5, atol=atol)
+    assert np.abs(scaled.sink_w0 - base.sink_w0).max() > 0.5 * np.abs(base.sink_w0).max()
+
+
+def test_far_bodies_see_the_net_sink_of_the_goal_bodies() -> None:
+    # A goal against another robot's body gives that body strengths of several times g (its
+    # panels nearest the sink see the sink's singular stream); for the far bodies it is a second
+    # sink at the goal. Benchmark layouts with such fields (seed 0, layouts 4, 6 and 10 of
+    # bench_planner's error set); measured: max direction error 9.2° when the far bodies saw
+    # only g, 3.4° with the goal bodies' net strength added.
+    errors = []
+    for layout in (4, 6, 10):
+        problem = problem_of(random_layout(200, np.random.default_rng([0, 200, layout])))
+        exact = solve_fields_block(problem)
+        against = usable_fields(problem, exact.a_max) & goal_against_body(problem, exact)
+        assert against.any()
+        approx = solve_fields_local(problem, 7, 4)
+        errors.append(batch_velocity_direction_error_deg(exact, approx)[against])
+    assert np.concatenate(errors).max() < 5.0
+
+
 # -- dropping bodies and reusing the setup ----------------------------------------------------
 
 
