@@ -8,6 +8,9 @@ robots 0.20 × 0.15 m with random headings, robust configuration. For every size
   coordination) with the exact block-removal solver;
 - ``block``: the block-removal solve alone on the prepared fields;
 - ``naive``: a dense LU per robot on the same fields (skipped above ``--naive-max``);
+- ``naive plan``: the same full cycle with the naive solver (dense LU per robot, the
+  passage-yield test's second solve included), so that ``naive plan / plan`` compares like
+  with like;
 - ``local``: a full cycle with the neighbour + far-field approximation.
 
 It also reports the approximation's direction error against the exact field, over the fields
@@ -227,6 +230,7 @@ def _thread_note() -> str:
 def main(argv: list[str] | None = None) -> None:
     args = parse_args(argv)
     exact = PanelMethodPlanner(PanelConfig.robust(solver="block"))
+    naive = PanelMethodPlanner(PanelConfig.robust(solver="naive"))
     local = PanelMethodPlanner(
         PanelConfig.robust(
             solver="local",
@@ -251,7 +255,8 @@ def main(argv: list[str] | None = None) -> None:
     )
     header = (
         f"{'robots':>6} {'panels':>6} {'plan ms':>9} {'block ms':>9} {'naive ms':>10} "
-        f"{'naive/block':>11} {'naive/plan':>10} {'local plan ms':>13}"
+        f"{'naive/block':>11} {'naive/plan':>10} {'naive plan ms':>13} {'naive plan/plan':>15} "
+        f"{'local plan ms':>13}"
     )
     print(header)
     print("-" * len(header))
@@ -272,15 +277,22 @@ def main(argv: list[str] | None = None) -> None:
                 naive_ms = best_time_ms(
                     lambda p=problem: solve_fields_naive(p), naive_repeats, args.clock
                 )
+                naive_plan_ms = best_time_ms(
+                    lambda s=snapshot: naive.plan(s), naive_repeats, args.clock
+                )
                 cells += [
                     f"{naive_ms:>10.1f}",
                     f"{naive_ms / block_ms:>10.1f}x",
                     f"{naive_ms / plan_ms:>9.1f}x",
+                    f"{naive_plan_ms:>13.1f}",
+                    f"{naive_plan_ms / plan_ms:>14.1f}x",
                 ]
             else:
                 cells += [f"{'skipped':>10}", f"{'-':>11}", f"{'-':>10}"]
+                cells += [f"{'-':>13}", f"{'-':>15}"]
         else:
             cells += [f"{'-':>9}", f"{'-':>9}", f"{'skipped':>10}", f"{'-':>11}", f"{'-':>10}"]
+            cells += [f"{'-':>13}", f"{'-':>15}"]
         if n in args.approx_sizes or n == args.error_size:
             local_ms = best_time_ms(lambda s=snapshot: local.plan(s), args.repeats, args.clock)
             cells.append(f"{local_ms:>13.1f}")

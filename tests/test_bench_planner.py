@@ -1,0 +1,44 @@
+"""The planner speed benchmark's command line: its table and error report on tiny sizes."""
+
+from __future__ import annotations
+
+import re
+
+import pytest
+
+from panelnav.baselines import bench_planner
+
+
+def test_tiny_run_prints_every_column(capsys: pytest.CaptureFixture[str]) -> None:
+    bench_planner.main(
+        [
+            "--sizes", "2,5",
+            "--approx-sizes", "12",
+            "--error-size", "12",
+            "--error-layouts", "1",
+            "--repeats", "1",
+            "--clock", "cpu",
+            "--default-malloc",
+        ]
+    )  # fmt: skip
+    out = capsys.readouterr().out
+    assert "naive plan/plan" in out and "allocator: C library defaults" in out
+    rows = {
+        int(line.split()[0]): line.split()
+        for line in out.splitlines()
+        if re.match(r"\s*\d+ ", line)
+    }
+    assert set(rows) == {2, 5, 12}
+    for n in (2, 5):
+        # plan, block, naive, naive/block, naive/plan, naive plan, naive plan/plan, local
+        cells = rows[n][2:]
+        assert len(cells) == 8 and cells[-1] == "-"
+        plan, naive_plan, ratio = float(cells[0]), float(cells[5]), float(cells[6].rstrip("x"))
+        assert plan > 0 and naive_plan > 0
+        assert ratio == pytest.approx(naive_plan / plan, rel=0.06)
+    assert rows[12][2:9] == ["-", "-", "skipped", "-", "-", "-", "-"]
+    assert float(rows[12][-1]) > 0
+    # The error report covers the 12 fields (7 nearest exactly, the 4 nearest the goal each
+    # on its own: close to exact, not equal).
+    report = re.search(r"fields followed .* n=\s*(\d+)\s+median\s+([\d.]+) deg", out)
+    assert report is not None and int(report.group(1)) > 0 and float(report.group(2)) < 2.0
