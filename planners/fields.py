@@ -123,6 +123,42 @@ def field_problem(
     )
 
 
+def problem_on_bodies(
+    problem: FieldProblem,
+    keep: np.ndarray,
+    robot_body: np.ndarray,
+    positions: np.ndarray,
+    goals: np.ndarray,
+) -> FieldProblem:
+    """``problem``'s bodies ``keep`` alone, for other fields, without rebuilding the pieces.
+
+    The left-out bodies' pieces and coverings go; the cuts they made in the kept bodies' edges
+    stay (:meth:`BoundaryPieces.of_bodies`), so the boundary is that of the kept bodies' union,
+    partitioned a little more finely than :func:`field_problem` would.
+
+    Args:
+        problem: the problem on all bodies.
+        keep: (K,) sorted indices of the bodies kept.
+        robot_body: (n, ) body of each field's robot, as an index into ``keep``, -1 for none.
+        positions: (n, 2) robot positions, metres.
+        goals: (n, 2) goals, metres.
+    """
+    keep = np.asarray(keep, dtype=int).reshape(-1)
+    edge_counts = np.array([len(b) for b in problem.bodies], dtype=int)
+    return FieldProblem(
+        bodies=tuple(problem.bodies[b] for b in keep),
+        body_robot=problem.body_robot[keep],
+        pieces=problem.pieces.of_bodies(keep, edge_counts),
+        robot_body=np.asarray(robot_body, dtype=int).reshape(-1),
+        positions=np.asarray(positions, dtype=float).reshape(-1, 2),
+        goals=np.asarray(goals, dtype=float).reshape(-1, 2),
+        uniform_speed=problem.uniform_speed,
+        goal_strength=problem.goal_strength,
+        ratio=problem.ratio,
+        max_panel_length=problem.max_panel_length,
+    )
+
+
 @dataclass(frozen=True)
 class RobotPanelSets:
     """The panels of every robot's field as one shared set plus per-robot changes."""

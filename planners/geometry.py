@@ -775,6 +775,34 @@ class BoundaryPieces:
         result[self.cover_piece[mask]] = self.cover_body[mask]
         return result
 
+    def of_bodies(self, keep: np.ndarray, edge_counts: np.ndarray) -> BoundaryPieces:
+        """The pieces of the bodies ``keep`` (sorted indices) as if the others were absent,
+        bodies renumbered in order: the other bodies' pieces and coverings go, the cuts they made
+        in the kept bodies' edges stay (a finer partition of the same boundary).
+
+        Args:
+            keep: (K,) sorted indices of the bodies kept.
+            edge_counts: (B,) edge count of every body (for the edge numbering).
+        """
+        count = len(edge_counts)
+        remap = np.full(count, -1)
+        remap[keep] = np.arange(len(keep))
+        kept = np.flatnonzero(remap[self.body_index] >= 0)
+        piece_remap = np.full(self.count, -1)
+        piece_remap[kept] = np.arange(len(kept))
+        dropped = np.where(remap >= 0, 0, np.asarray(edge_counts, dtype=int))
+        dropped_before = np.cumsum(dropped) - dropped  # edges of left-out bodies before each
+        body = self.body_index[kept]
+        pairs = (piece_remap[self.cover_piece] >= 0) & (remap[self.cover_body] >= 0)
+        return BoundaryPieces(
+            starts=self.starts[kept],
+            ends=self.ends[kept],
+            body_index=remap[body],
+            edge_index=self.edge_index[kept] - dropped_before[body],
+            cover_piece=piece_remap[self.cover_piece[pairs]],
+            cover_body=remap[self.cover_body[pairs]],
+        )
+
     def panels(self, index: np.ndarray, max_panel_length: float | None = None) -> PanelArrays:
         """Panels on the selected pieces (integer or bool index), split to bounded length."""
         starts, ends, parent = split_segments(

@@ -33,6 +33,7 @@ from panelnav.planners.fields import (
     batch_velocity_direction_error_deg,
     field_coverage,
     field_problem,
+    problem_on_bodies,
     robot_panel_sets,
 )
 from panelnav.planners.geometry import (
@@ -473,7 +474,7 @@ class PanelMethodPlanner:
         normal = moving & ~snapped & ~held & ~escaped_inside & ~stagnant & field_ok
         yielded = np.zeros(n, dtype=bool)
         if cfg.yield_angle_deg is not None and np.any(normal):
-            yielded = self._passage_yield(snap, u, normal)
+            yielded = self._passage_yield(snap, problem, u, normal)
             normal &= ~yielded
             held |= yielded
         drive, drive_speed = u, speed
@@ -548,7 +549,9 @@ class PanelMethodPlanner:
         }
         return PanelPlanResult(velocities=velocities, diagnostics=diagnostics)
 
-    def _passage_yield(self, snap: _Snapshot, u: np.ndarray, candidates: np.ndarray) -> np.ndarray:
+    def _passage_yield(
+        self, snap: _Snapshot, cycle_problem: FieldProblem, u: np.ndarray, candidates: np.ndarray
+    ) -> np.ndarray:
         """Robots that should wait because a passage on their way is blocked for now.
 
         A driving robot or a moving obstacle whose inflated body touches a static obstacle's
@@ -559,7 +562,9 @@ class PanelMethodPlanner:
         :func:`~panelnav.planners.field_updates.solve_fields_reduced`; local solver: on the
         cycle's setup); where the two directions differ by more than ``yield_angle_deg`` the
         robot yields (holds this cycle) instead of taking the detour. Blocking robots never
-        yield, so the passage always clears.
+        yield, so the passage always clears. The fields without the blockers keep the cycle's
+        edge pieces (:func:`~panelnav.planners.fields.problem_on_bodies`): the cuts the
+        blockers made in the walls stay, as in the local solver's re-solve.
         """
         cfg = self.config
         bodies, body_robot, robot_body, solved, goals = self._last_build
@@ -609,18 +614,8 @@ class PanelMethodPlanner:
         remap[keep] = np.arange(len(keep))
         own = robot_body[solved[asked]]
         own = np.where(own >= 0, remap[np.maximum(own, 0)], -1)
-        problem = field_problem(
-            [bodies[b] for b in keep],
-            body_robot[keep],
-            own,
-            snap.positions[solved[asked]],
-            goals[asked],
-            cfg.uniform_speed,
-            cfg.goal_strength,
-            cfg.ratio,
-            union=cfg.union_panels,
-            max_panel_length=cfg.max_panel_length_m,
-            assume_normalised=True,
+        problem = problem_on_bodies(
+            cycle_problem, keep, own, snap.positions[solved[asked]], goals[asked]
         )
         reduced = None
         if cfg.solver == "block" and self._cycle is not None:

@@ -247,6 +247,47 @@ def test_union_boundary_is_closed_and_outside_the_other_bodies(bodies: list[np.n
         assert np.all(points_in_polygon(inside[own], poly))
 
 
+def _uncovered_length_per_body(pieces: object, count: int) -> np.ndarray:
+    uncovered = pieces.cover_count == 0
+    lengths = np.linalg.norm(pieces.ends - pieces.starts, axis=1)
+    return np.bincount(pieces.body_index[uncovered], lengths[uncovered], minlength=count)
+
+
+@settings(max_examples=40, deadline=None)
+@given(bodies=overlapping_layouts(), data=st.data())
+def test_pieces_of_some_bodies_bound_their_union(
+    bodies: list[np.ndarray], data: st.DataObject
+) -> None:
+    # Leaving bodies out of the pieces gives the kept bodies' union boundary: the same
+    # uncovered length on every kept body as pieces built afresh, only cut more finely.
+    polys = normalise_polygons(bodies)
+    keep = np.array(
+        sorted(data.draw(st.sets(st.integers(0, len(polys) - 1), min_size=1, max_size=len(polys))))
+    )
+    pieces = boundary_pieces(polys)
+    edge_counts = np.array([len(p) for p in polys])
+    reduced = pieces.of_bodies(keep, edge_counts)
+    fresh = boundary_pieces([polys[b] for b in keep])
+    np.testing.assert_allclose(
+        _uncovered_length_per_body(reduced, len(keep)),
+        _uncovered_length_per_body(fresh, len(keep)),
+        atol=1e-9,
+    )
+    assert reduced.count >= fresh.count
+    # Edge numbers are those of the kept bodies alone; coverers are kept bodies.
+    assert set(reduced.edge_index.tolist()) <= set(range(int(edge_counts[keep].sum())))
+    assert set(reduced.edge_index.tolist()) == set(fresh.edge_index.tolist())
+    assert np.all(reduced.cover_body < len(keep))
+    assert np.all(reduced.cover_body != reduced.body_index[reduced.cover_piece])
+    uncovered = reduced.cover_count == 0
+    mids = 0.5 * (reduced.starts + reduced.ends)[uncovered]
+    normals = reduced.ends[uncovered] - reduced.starts[uncovered]
+    normals = np.stack([normals[:, 1], -normals[:, 0]], axis=1)
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    for b in keep:
+        assert not np.any(points_in_polygon(mids + 1e-6 * normals, polys[b]))
+
+
 # -- near-touching bodies and box pairs -------------------------------------------------------
 
 
