@@ -18,7 +18,8 @@ the planner follows and over those whose goal is not against another body
 (:func:`goal_against_body`). BLAS runs on one thread, and freed heap memory is kept for reuse
 (:func:`~panelnav.planners.memory.retain_freed_memory`; ``--default-malloc`` leaves the C
 library's settings) for every solver timed, naive included. Times are the minimum over
-``--repeats`` runs; nothing is asserted (machine dependent).
+``--repeats`` runs (the naive ones: at most 3 runs from 51 to 100 robots, 1 above); nothing is
+asserted (machine dependent).
 """
 
 from __future__ import annotations
@@ -273,7 +274,9 @@ def main(argv: list[str] | None = None) -> None:
             )
             cells += [f"{plan_ms:>9.2f}", f"{block_ms:>9.2f}"]
             if n <= args.naive_max:
-                naive_repeats = args.repeats if n <= 50 else 1
+                # The naive solves take seconds: fewer runs above 50 robots, but more than one
+                # up to 100 (their minimum, like the others', is the figure compared).
+                naive_repeats = args.repeats if n <= 50 else min(args.repeats, 3 if n <= 100 else 1)
                 naive_ms = best_time_ms(
                     lambda p=problem: solve_fields_naive(p), naive_repeats, args.clock
                 )
