@@ -18,8 +18,9 @@ the planner follows and over those whose goal is not against another body
 (:func:`goal_against_body`). BLAS runs on one thread, and freed heap memory is kept for reuse
 (:func:`~panelnav.planners.memory.retain_freed_memory`; ``--default-malloc`` leaves the C
 library's settings) for every solver timed, naive included. Times are the minimum over
-``--repeats`` runs (the naive ones: at most 3 runs from 51 to 100 robots, 1 above); nothing is
-asserted (machine dependent).
+``--repeats`` runs (the naive ones: at most 3 runs from 51 to 100 robots, 1 above), the runs
+of the solvers compared interleaved (:func:`interleaved_best_ms`); nothing is asserted (machine
+dependent).
 """
 
 from __future__ import annotations
@@ -187,6 +188,32 @@ def random_layout(n: int, rng: np.random.Generator) -> WorldSnapshot:
     )
 
 
+def interleaved_best_ms(
+    functions: dict[str, tuple[Callable[[], Any], int]], clock: str = "wall"
+) -> dict[str, float]:
+    """Minimum time of each function over its runs, milliseconds, the runs interleaved.
+
+    Round r calls, in turn, every function that has more than r runs (after one warm-up call
+    each), so that figures compared with one another see the same phases of the machine's
+    speed (it varies over seconds on a shared host).
+
+    Args:
+        functions: name -> (function, runs).
+        clock: ``"wall"`` or ``"cpu"`` (this process's CPU time).
+    """
+    timer = time.process_time if clock == "cpu" else time.perf_counter
+    best = {name: math.inf for name in functions}
+    for function, _ in functions.values():
+        function()
+    for round_ in range(max((runs for _, runs in functions.values()), default=0)):
+        for name, (function, runs) in functions.items():
+            if round_ < runs:
+                start = timer()
+                function()
+                best[name] = min(best[name], timer() - start)
+    return {name: 1e3 * value for name, value in best.items()}
+
+
 def best_time_ms(function: Callable[[], Any], repeats: int, clock: str = "wall") -> float:
     """Minimum time of ``repeats`` calls after one warm-up call, milliseconds."""
     timer = time.process_time if clock == "cpu" else time.perf_counter
@@ -268,21 +295,21 @@ def main(argv: list[str] | None = None) -> None:
         panels = robot_panel_sets(problem).base.count
         cells = [f"{n:>6}", f"{panels:>6}"]
         if n in args.sizes:
-            plan_ms = best_time_ms(lambda s=snapshot: exact.plan(s), args.repeats, args.clock)
-            block_ms = best_time_ms(
-                lambda p=problem: solve_fields_block(p), args.repeats, args.clock
-            )
-            cells += [f"{plan_ms:>9.2f}", f"{block_ms:>9.2f}"]
+            timed = {
+                "plan": (lambda s=snapshot: exact.plan(s), args.repeats),
+                "block": (lambda p=problem: solve_fields_block(p), args.repeats),
+            }
             if n <= args.naive_max:
                 # The naive solves take seconds: fewer runs above 50 robots, but more than one
                 # up to 100 (their minimum, like the others', is the figure compared).
                 naive_repeats = args.repeats if n <= 50 else min(args.repeats, 3 if n <= 100 else 1)
-                naive_ms = best_time_ms(
-                    lambda p=problem: solve_fields_naive(p), naive_repeats, args.clock
-                )
-                naive_plan_ms = best_time_ms(
-                    lambda s=snapshot: naive.plan(s), naive_repeats, args.clock
-                )
+                timed["naive"] = (lambda p=problem: solve_fields_naive(p), naive_repeats)
+                timed["naive plan"] = (lambda s=snapshot: naive.plan(s), naive_repeats)
+            times = interleaved_best_ms(timed, args.clock)
+            plan_ms, block_ms = times["plan"], times["block"]
+            cells += [f"{plan_ms:>9.2f}", f"{block_ms:>9.2f}"]
+            if n <= args.naive_max:
+                naive_ms, naive_plan_ms = times["naive"], times["naive plan"]
                 cells += [
                     f"{naive_ms:>10.1f}",
                     f"{naive_ms / block_ms:>10.1f}x",

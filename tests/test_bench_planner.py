@@ -42,3 +42,18 @@ def test_tiny_run_prints_every_column(capsys: pytest.CaptureFixture[str]) -> Non
     # on its own: close to exact, not equal).
     report = re.search(r"fields followed .* n=\s*(\d+)\s+median\s+([\d.]+) deg", out)
     assert report is not None and int(report.group(1)) > 0 and float(report.group(2)) < 2.0
+
+
+def test_timed_runs_are_interleaved() -> None:
+    calls: list[str] = []
+
+    def record(name: str) -> None:
+        calls.append(name)
+        sum(range(2000))  # something to time
+
+    times = bench_planner.interleaved_best_ms(
+        {"a": (lambda: record("a"), 3), "b": (lambda: record("b"), 1), "c": (lambda: None, 0)}
+    )
+    # One warm-up call each, then rounds: a and b, then a alone twice.
+    assert calls == ["a", "b", "a", "b", "a", "a"]
+    assert times["a"] > 0 and times["b"] > 0 and times["c"] == float("inf")
