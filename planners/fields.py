@@ -139,7 +139,7 @@ def problem_on_bodies(
     Args:
         problem: the problem on all bodies.
         keep: (K,) sorted indices of the bodies kept.
-        robot_body: (n, ) body of each field's robot, as an index into ``keep``, -1 for none.
+        robot_body: (n,) body of each field's robot, as an index into ``keep``, -1 for none.
         positions: (n, 2) robot positions, metres.
         goals: (n, 2) goals, metres.
     """
