@@ -33,6 +33,7 @@ for _variable in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import argparse  # noqa: E402
 import contextlib  # noqa: E402
+import itertools  # noqa: E402
 import math  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
@@ -76,7 +77,9 @@ class Args:
     error_size: int = 200
     """Robot count at which the approximation's direction error is measured."""
     error_layouts: int = 10
-    """Number of random layouts the direction error is pooled over."""
+    """Number of random layouts per error seed the direction error is pooled over."""
+    error_seeds: tuple[int, ...] | None = None
+    """Seeds of the error layouts (``error_layouts`` each); None: ``seed`` alone."""
     neighbours: int = PanelConfig.local_neighbours
     """Nearest robots treated exactly by the approximation."""
     goal_neighbours: int = PanelConfig.local_goal_neighbours
@@ -104,6 +107,12 @@ def parse_args(argv: list[str] | None = None) -> Args:
     parser.add_argument("--repeats", type=int, default=defaults.repeats)
     parser.add_argument("--error-size", type=int, default=defaults.error_size)
     parser.add_argument("--error-layouts", type=int, default=defaults.error_layouts)
+    parser.add_argument(
+        "--error-seeds",
+        type=sizes,
+        default=None,
+        help="comma-separated seeds of the error layouts, pooled (default: --seed)",
+    )
     parser.add_argument("--neighbours", type=int, default=defaults.neighbours)
     parser.add_argument("--goal-neighbours", type=int, default=defaults.goal_neighbours)
     parser.add_argument("--seed", type=int, default=defaults.seed)
@@ -121,6 +130,7 @@ def parse_args(argv: list[str] | None = None) -> Args:
         repeats=max(1, ns.repeats),
         error_size=ns.error_size,
         error_layouts=max(1, ns.error_layouts),
+        error_seeds=ns.error_seeds or None,
         neighbours=ns.neighbours,
         goal_neighbours=ns.goal_neighbours,
         seed=ns.seed,
@@ -338,8 +348,9 @@ def main(argv: list[str] | None = None) -> None:
 
     # Direction error of the approximation against the exact field.
     errors, usable, absolute, against = [], [], [], []
-    for layout in range(args.error_layouts):
-        rng = np.random.default_rng([args.seed, args.error_size, layout + 1])
+    error_seeds = (args.seed,) if args.error_seeds is None else args.error_seeds
+    for error_seed, layout in itertools.product(error_seeds, range(args.error_layouts)):
+        rng = np.random.default_rng([error_seed, args.error_size, layout + 1])
         snapshot = random_layout(args.error_size, rng)
         problem, _ = exact.build_problem(snapshot)
         reference = solve_fields_block(problem)
@@ -354,8 +365,8 @@ def main(argv: list[str] | None = None) -> None:
     speed_error = np.concatenate(absolute)[mask] / exact.config.uniform_speed
     print(
         f"\napproximation direction error at {args.error_size} robots, "
-        f"{args.error_layouts} layouts, k={args.neighbours} nearest + "
-        f"{args.goal_neighbours} nearest the goal:"
+        f"{args.error_layouts} layouts x seeds {','.join(str(x) for x in error_seeds)}, "
+        f"k={args.neighbours} nearest + {args.goal_neighbours} nearest the goal:"
     )
     for label, values in (
         ("fields followed (a_max>0, goal free)", error[mask]),
@@ -364,7 +375,9 @@ def main(argv: list[str] | None = None) -> None:
     ):
         print(
             f"  {label:<38} n={len(values):>4}  median {np.median(values):6.2f} deg  "
-            f"p90 {np.quantile(values, 0.9):6.2f} deg  max {np.max(values):7.2f} deg"
+            f"p90 {np.quantile(values, 0.9):6.2f} deg  p99 {np.quantile(values, 0.99):6.2f} deg  "
+            f"max {np.max(values):7.2f} deg  above 7/10 deg: {np.sum(values > 7)}/"
+            f"{np.sum(values > 10)}"
         )
     print(
         f"  {'|u_approx - u_exact| / U, fields followed':<38} median {np.median(speed_error):.4f}"

@@ -1112,8 +1112,8 @@ def solve_fields_local(
     quarter the far field; ``baselines.bench_planner`` times whole planning cycles.
 
     Measured error against :func:`solve_fields_block` (the benchmark's error layouts for
-    seeds 0-11 of ``baselines.bench_planner``: 200 robots, 120 layouts, 20817 fields the
-    coordinator follows), with 7 + 4 neighbours (the defaults): median direction error
+    seeds 0-11, ``baselines.bench_planner --error-seeds 0,1,...,11``: 200 robots, 120 layouts,
+    20817 fields the coordinator follows), with 7 + 4 neighbours (the defaults): median direction error
     0.71°, p90 2.1°, p99 3.9°, 16 fields above 7° and 5 above 10°; before the far bodies saw
     the goal bodies' net strength, 0.71°, 2.1°, 4.0°, 21 and 9. The largest, 56°, is one field
     whose goal is against another robot's body and whose velocity nearly cancels at the

@@ -16,6 +16,7 @@ def test_tiny_run_prints_every_column(capsys: pytest.CaptureFixture[str]) -> Non
             "--approx-sizes", "12",
             "--error-size", "12",
             "--error-layouts", "1",
+            "--error-seeds", "0,3",
             "--repeats", "1",
             "--clock", "cpu",
             "--default-malloc",
@@ -38,10 +39,13 @@ def test_tiny_run_prints_every_column(capsys: pytest.CaptureFixture[str]) -> Non
         assert ratio == pytest.approx(naive_plan / plan, rel=0.06)
     assert rows[12][2:9] == ["-", "-", "skipped", "-", "-", "-", "-"]
     assert float(rows[12][-1]) > 0
-    # The error report covers the 12 fields (7 nearest exactly, the 4 nearest the goal each
-    # on its own: close to exact, not equal).
+    # The error report pools one layout of each error seed: up to 24 fields (7 nearest exactly,
+    # the 4 nearest the goal each on its own: close to exact, not equal).
+    assert "1 layouts x seeds 0,3" in out
+    report = re.search(r"all fields\s+n=\s*(\d+)", out)
+    assert report is not None and int(report.group(1)) == 24
     report = re.search(r"fields followed .* n=\s*(\d+)\s+median\s+([\d.]+) deg", out)
-    assert report is not None and int(report.group(1)) > 0 and float(report.group(2)) < 2.0
+    assert report is not None and 0 < int(report.group(1)) <= 24 and float(report.group(2)) < 2.0
 
 
 def test_timed_runs_are_interleaved() -> None:
