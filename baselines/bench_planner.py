@@ -204,8 +204,9 @@ def interleaved_best_ms(
     """Minimum time of each function over its runs, milliseconds, the runs interleaved.
 
     Round r calls, in turn, every function that has more than r runs (after one warm-up call
-    each), so that figures compared with one another see the same phases of the machine's
-    speed (it varies over seconds on a shared host).
+    each; a function with no runs is not called and gets ``inf``), so that figures compared
+    with one another see the same phases of the machine's speed (it varies over seconds on a
+    shared host).
 
     Args:
         functions: name -> (function, runs).
@@ -213,8 +214,9 @@ def interleaved_best_ms(
     """
     timer = time.process_time if clock == "cpu" else time.perf_counter
     best = {name: math.inf for name in functions}
-    for function, _ in functions.values():
-        function()
+    for function, runs in functions.values():
+        if runs > 0:
+            function()
     for round_ in range(max((runs for _, runs in functions.values()), default=0)):
         for name, (function, runs) in functions.items():
             if round_ < runs:

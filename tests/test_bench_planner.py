@@ -55,9 +55,12 @@ def test_timed_runs_are_interleaved() -> None:
         calls.append(name)
         sum(range(2000))  # something to time
 
-    times = bench_planner.interleaved_best_ms(
-        {"a": (lambda: record("a"), 3), "b": (lambda: record("b"), 1), "c": (lambda: None, 0)}
-    )
-    # One warm-up call each, then rounds: a and b, then a alone twice.
+    functions = {
+        "a": (lambda: record("a"), 3),
+        "b": (lambda: record("b"), 1),
+        "c": (lambda: record("c"), 0),
+    }
+    times = bench_planner.interleaved_best_ms(functions)
+    # One warm-up call each (none for c, which has no runs), then rounds: a and b, then a twice.
     assert calls == ["a", "b", "a", "b", "a", "a"]
     assert times["a"] > 0 and times["b"] > 0 and times["c"] == float("inf")
