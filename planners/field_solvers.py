@@ -325,7 +325,7 @@ def solve_fields_block_cycle(
         return batch, prior, None
     if m + e == 0:
         return _no_panel_batch(problem), prior, None
-    uniform, strength, ratio = problem.uniform_speed, problem.goal_strength, problem.ratio
+    uniform, strength = problem.uniform_speed, problem.goal_strength
     alphas = problem.alphas
     factor = panel_factor(base, prior)
     matrix, inverse = factor.matrix, factor.inverse
@@ -366,31 +366,15 @@ def solve_fields_block_cycle(
     x_l, y_l = solver.border(
         solver.kept_inverse_shared(base.lengths, robots, l_product), l_exposed, robots
     )
-    lkw = np.einsum("km,m->k", x_w, base.lengths) + np.einsum("kw,kw->k", y_w, l_exposed)
-    lkl = np.einsum("km,m->k", x_l, base.lengths) + np.einsum("kw,kw->k", y_l, l_exposed)
     n_panels = m - own_mask.sum(axis=1) + exposed_mask.sum(axis=1)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        a_max, a = budget_terms(lkw, lkl, strength, ratio)
-    a_max = np.where(n_panels > 0, a_max, np.inf)
-    a = np.where(n_panels > 0, a, 0.0)
-    strength_base = x_w - a[:, None] * x_l
-    strength_exposed = y_w - a[:, None] * y_l
-    omega = np.einsum("km,m->k", strength_base, base.lengths) + np.einsum(
-        "kw,kw->k", strength_exposed, l_exposed
-    )
-    # Velocity at each robot.
-    points = problem.positions
-    velocity = _free_velocity_batch(points, problem.goals, alphas, uniform, strength)
-    log_ratio, beta = _log_ratio_and_angle(points, base)
-    velocity = velocity + _induced_velocity(log_ratio, beta, base, strength_base)
+    log_ratio, beta = _log_ratio_and_angle(problem.positions, base)
+    border = None
     if e:
-        exposed_influence = paired_velocity_influence(
-            points[:, None, :],
-            exposed_k.starts.reshape(n, -1, 2),
-            exposed_k.ends.reshape(n, -1, 2),
-        )
-        exposed_influence = np.where(exposed_mask[..., None], exposed_influence, 0.0)
-        velocity = velocity + np.einsum("kwi,kw->ki", exposed_influence, strength_exposed)
+        border = (exposed_k.starts.reshape(n, -1, 2), exposed_k.ends.reshape(n, -1, 2))
+    velocity, a_max, a, omega = assemble_fields(
+        problem, base, log_ratio, beta, (x_w, x_l), (y_w, y_l), l_exposed, exposed_mask,
+        border, n_panels,
+    )  # fmt: skip
     if condition_estimate == "per_robot":
         condition = _condition_estimates(
             matrix, solver, border_cols, border_rows, border_diag, sets, own_mask, n_panels
@@ -404,6 +388,62 @@ def solve_fields_block_cycle(
         problem, sets, factor, solver.inverse_t, w_products, l_product, log_ratio, beta
     )
     return batch, factor, cycle
+
+
+def assemble_fields(
+    problem: FieldProblem,
+    base: PanelArrays,
+    log_ratio: np.ndarray,
+    beta: np.ndarray,
+    kept: tuple[np.ndarray, np.ndarray],
+    bordered: tuple[np.ndarray, np.ndarray],
+    border_lengths: np.ndarray,
+    border_mask: np.ndarray,
+    border_panels: tuple[np.ndarray, np.ndarray] | None,
+    n_panels: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Every field's budget, total strength and velocity at its robot from its solved strengths.
+
+    Args:
+        problem: the fields (n of them).
+        base: the m base panels.
+        log_ratio, beta: (n, m) ``ln(r1/r2)`` and ``β`` of every base panel at each robot.
+        kept: ``(x_w, x_l)`` (n, m): ``J_k⁻¹ W_k`` and ``J_k⁻¹ L`` on the base panels (zero on
+            those not in field k).
+        bordered: ``(y_w, y_l)`` (n, w): the same on each field's bordered panels (padded).
+        border_lengths: (n, w) lengths of the bordered panels, metres (0 on padding).
+        border_mask: (n, w) real bordered panels.
+        border_panels: ``(starts, ends)`` (n, w, 2) of the bordered panels, metres; None when
+            there are none.
+        n_panels: (n,) panel count of each field (a field without panels has ``a_max = inf``).
+
+    Returns:
+        ``(velocity (n, 2) m/s, a_max (n,), a (n,), omega (n,) m²/s)``.
+    """
+    (x_w, x_l), (y_w, y_l) = kept, bordered
+    lengths = base.lengths
+    lkw = np.einsum("km,m->k", x_w, lengths) + np.einsum("kw,kw->k", y_w, border_lengths)
+    lkl = np.einsum("km,m->k", x_l, lengths) + np.einsum("kw,kw->k", y_l, border_lengths)
+    strength = problem.goal_strength
+    with np.errstate(divide="ignore", invalid="ignore"):
+        a_max, a = budget_terms(lkw, lkl, strength, problem.ratio)
+    a_max = np.where(n_panels > 0, a_max, np.inf)
+    a = np.where(n_panels > 0, a, 0.0)
+    strength_base = x_w - a[:, None] * x_l
+    strength_border = y_w - a[:, None] * y_l
+    omega = np.einsum("km,m->k", strength_base, lengths) + np.einsum(
+        "kw,kw->k", strength_border, border_lengths
+    )
+    points = problem.positions
+    velocity = _free_velocity_batch(
+        points, problem.goals, problem.alphas, problem.uniform_speed, strength
+    )
+    velocity = velocity + _induced_velocity(log_ratio, beta, base, strength_base)
+    if border_panels is not None:
+        influence = paired_velocity_influence(points[:, None, :], *border_panels)
+        influence = np.where(border_mask[..., None], influence, 0.0)
+        velocity = velocity + np.einsum("kwi,kw->ki", influence, strength_border)
+    return velocity, a_max, a, omega
 
 
 def _one_norm(matrix: np.ndarray) -> float:

@@ -23,8 +23,8 @@ import numpy as np
 from panelnav.planners.field_solvers import (
     BlockCycle,
     _identity_padded,
-    _induced_velocity,
     _padded_groups,
+    assemble_fields,
 )
 from panelnav.planners.fields import (
     FieldBatch,
@@ -34,10 +34,8 @@ from panelnav.planners.fields import (
 )
 from panelnav.planners.geometry import PanelArrays, concatenate_panels
 from panelnav.planners.panel import (
-    budget_terms,
     cross_influence_matrix,
     influence_matrix,
-    paired_velocity_influence,
 )
 from panelnav.planners.panel_factor import (
     MAX_UPDATE_FRACTION,
@@ -56,7 +54,7 @@ def solve_fields_reduced(
         cycle: the block solve of this cycle
             (:func:`~panelnav.planners.field_solvers.solve_fields_block_cycle`).
         problem: the cycle's problem with some bodies left out (same goals, stream and
-            parameters; union boundary rebuilt).
+            parameters; e.g. :func:`~panelnav.planners.fields.problem_on_bodies`).
         fields: (c,) for each field of ``problem``, the field of ``cycle.problem`` with the
             same robot position and goal.
 
@@ -125,31 +123,12 @@ def solve_fields_reduced(
             return None
     x_w, y_w = solver.bordered(x_w, w_border)
     x_l, y_l = solver.bordered(x_l, l_border)
-    lengths = old.base.lengths
-    lkw = x_w @ lengths + np.einsum("kw,kw->k", y_w, l_border)
-    lkl = x_l @ lengths + np.einsum("kw,kw->k", y_l, l_border)
     n_panels = m - removed.sum(axis=1) + b_mask.sum(axis=1)
-    strength = problem.goal_strength
-    with np.errstate(divide="ignore", invalid="ignore"):
-        a_max, a = budget_terms(lkw, lkl, strength, problem.ratio)
-    a_max = np.where(n_panels > 0, a_max, np.inf)
-    a = np.where(n_panels > 0, a, 0.0)
-    strength_base = x_w - a[:, None] * x_l
-    strength_border = y_w - a[:, None] * y_l
-    omega = strength_base @ lengths + np.einsum("kw,kw->k", strength_border, l_border)
-    points = problem.positions
-    velocity = _free_velocity_batch(
-        points, problem.goals, problem.alphas, problem.uniform_speed, strength
-    )
-    velocity += _induced_velocity(
-        cycle.log_ratio[fields], cycle.beta[fields], old.base, strength_base
-    )
-    if added.count:
-        influence = paired_velocity_influence(
-            points[:, None, :], added.starts[b_index], added.ends[b_index]
-        )
-        influence = np.where(b_mask[..., None], influence, 0.0)
-        velocity += np.einsum("kwi,kw->ki", influence, strength_border)
+    border = (added.starts[b_index], added.ends[b_index]) if added.count else None
+    velocity, a_max, a, omega = assemble_fields(
+        problem, old.base, cycle.log_ratio[fields], cycle.beta[fields], (x_w, x_l), (y_w, y_l),
+        l_border, b_mask, border, n_panels,
+    )  # fmt: skip
     if not (np.all(np.isfinite(velocity)) and np.all(np.isfinite(a_max))):
         return None
     condition = np.full(c, np.nan)

@@ -1111,16 +1111,16 @@ def solve_fields_local(
     half of the time is the near group (the batched 28 × 28 solves and the body-pair blocks), a
     quarter the far field; ``baselines.bench_planner`` times whole planning cycles.
 
-    Measured error against :func:`solve_fields_block` (the benchmark's error layouts for
-    seeds 0-11, ``baselines.bench_planner --error-seeds 0,1,...,11``: 200 robots, 120 layouts,
-    20817 fields the coordinator follows), with 7 + 4 neighbours (the defaults): median direction error
-    0.71°, p90 2.1°, p99 3.9°, 16 fields above 7° and 5 above 10°; before the far bodies saw
-    the goal bodies' net strength, 0.71°, 2.1°, 4.0°, 21 and 9. The largest, 56°, is one field
-    whose goal is against another robot's body and whose velocity nearly cancels at the
+    Measured error against :func:`solve_fields_block` (the benchmark's error layouts for seeds
+    0-11, ``baselines.bench_planner --error-seeds 0,1,...,11``: 200 robots, 120 layouts, 20817
+    fields the coordinator follows), with 7 + 4 neighbours (the defaults): median direction
+    error 0.71°, p90 2.1°, p99 3.9°, 16 fields above 7° and 5 above 10°; before the far bodies
+    saw the goal bodies' net strength, 0.71°, 2.1°, 4.0°, 21 and 9. The largest, 56°, is one
+    field whose goal is against another robot's body and whose velocity nearly cancels at the
     robot (|u| = 0.19 U; 1 % more ``a`` turns it by 13°). Over the fields whose goal is not
-    against a body (``baselines.bench_planner.goal_against_body``) the maximum is 11.9°.
-    Before robots stuck to obstacles joined the block and the block saw the far field body by
-    body, 8 + 4 gave median 0.93°, max 19.5° on the bench's 10 layouts.
+    against a body (``baselines.bench_planner.goal_against_body``) the maximum is 11.9°. Before
+    robots stuck to obstacles joined the block and the block saw the far field body by body, 8 +
+    4 gave median 0.93°, max 19.5° on the bench's 10 layouts.
 
     Args:
         problem: the fields to solve.
