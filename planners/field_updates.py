@@ -5,12 +5,15 @@ Field k of that problem keeps most of the cycle's base panels ``P`` (kept set ``
 few (``R``: the left-out bodies' panels and its own) and gains a few (``N``: obstacle pieces the
 left-out bodies covered, and its own exposed pieces). With ``G = J_P⁻¹`` and ``S = G_RR``:
 
-- for any vector h on ``P``, ``J_KK⁻¹ h_K = (G h)_K - G_KR S⁻¹ (G h)_R``, whatever ``h_R`` is,
-  so the cycle's products ``G W_k`` and ``G L`` serve again (O(m |R|) per field instead of
-  O(m²));
-- the gained panels are bordered on by a Schur complement (``T = D - C J_KK⁻¹ B``), their
-  columns' products ``G B`` formed once for all fields;
-- the velocity at the robot reuses the cycle's ``ln(r1/r2)`` and ``β`` of every base panel.
+- for any row f and column h on ``P``, ``f J_KK⁻¹ h = f G h - (f G_:R) S⁻¹ (G h)_R``, whatever
+  f and h are on R. The planner needs only a few such rows and columns per field: rows the
+  velocity at the robot per unit strength (x and y, from the cycle's ``ln(r1/r2)`` and ``β``),
+  the lengths ``L`` and the added panels' rows of ``J``; columns ``W_k``, ``L`` and the added
+  panels' columns. The cycle's ``G W_k`` and ``G L`` serve again, so each field costs
+  O(m |R|), not O(m²), and its strengths are never formed;
+- the left-out bodies' panels are removed first (one block shared by all fields), then each
+  field's own, both on these small products;
+- the gained panels are bordered on by a Schur complement (``T = D - C J_KK⁻¹ B``).
 
 The result agrees with a fresh :func:`~panelnav.planners.field_solvers.solve_fields_block` of
 the problem to rounding. World frame, metres, seconds.
@@ -20,12 +23,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from panelnav.planners.field_solvers import (
-    BlockCycle,
-    _identity_padded,
-    _padded_groups,
-    assemble_fields,
-)
+from panelnav.planners.field_solvers import BlockCycle, _identity_padded, _padded_groups
 from panelnav.planners.fields import (
     FieldBatch,
     FieldProblem,
@@ -34,8 +32,11 @@ from panelnav.planners.fields import (
 )
 from panelnav.planners.geometry import PanelArrays, concatenate_panels
 from panelnav.planners.panel import (
+    TWO_PI,
+    budget_terms,
     cross_influence_matrix,
     influence_matrix,
+    paired_velocity_influence,
 )
 from panelnav.planners.panel_factor import (
     MAX_UPDATE_FRACTION,
@@ -86,49 +87,21 @@ def solve_fields_reduced(
     kept_own = np.flatnonzero((own_new >= 0) & (in_base >= 0))
     o_index, o_mask = _padded_groups(own_new[kept_own], c)
     o_index = _padded_values(in_base[kept_own], o_index, o_mask)
-    removed = np.broadcast_to(lost, (c, m)).copy()
-    rows = np.broadcast_to(np.arange(c)[:, None], o_index.shape)
-    removed[rows[o_mask], o_index[o_mask]] = True
     # Bordered per field: gained base panels not on its body, and its exposed panels.
     added = concatenate_panels([sets.base.subset(gained), sets.exposed])
     n_gained = len(gained)
-    border_field = np.concatenate([np.repeat(np.arange(c), n_gained), sets.exposed_owner])
-    border_panel = np.concatenate(
-        [np.tile(np.arange(n_gained), c), n_gained + np.arange(sets.exposed.count)]
-    )
-    on_own_body = np.repeat(np.arange(c), n_gained) == np.tile(own_new[gained], c)
-    border_field[: c * n_gained][on_own_body] = -1
-    b_index, b_mask = _padded_groups(border_field, c)
-    b_index = _padded_values(border_panel, b_index, b_mask)
-
-    solver = _ReducedSolver(cycle, np.flatnonzero(lost), o_index, o_mask, removed)
-    if not solver.ok:
+    border = np.zeros((c, added.count), dtype=bool)
+    border[:, :n_gained] = own_new[gained][None, :] != np.arange(c)[:, None]
+    border[sets.exposed_owner, n_gained + np.arange(sets.exposed.count)] = True
+    lost_index = np.flatnonzero(lost)
+    products = _reduced_products(cycle, fields, lost_index, o_index, o_mask, added)
+    if products is None:
         return None
-    g_w = cycle.w_products[fields]
-    x_w = solver.kept(g_w)
-    x_l = solver.kept(np.broadcast_to(cycle.l_product, (c, m)))
-    w_border = np.zeros((c, b_index.shape[1]))
-    l_border = np.zeros_like(w_border)
-    if added.count:
-        free = _free_velocity_batch(
-            added.midpoints[b_index],
-            problem.goals,
-            problem.alphas,
-            problem.uniform_speed,
-            problem.goal_strength,
-        )
-        w_border = np.where(b_mask, np.einsum("kwi,kwi->kw", free, added.normals[b_index]), 0.0)
-        l_border = np.where(b_mask, added.lengths[b_index], 0.0)
-        if not solver.border(added, b_index, b_mask):
-            return None
-    x_w, y_w = solver.bordered(x_w, w_border)
-    x_l, y_l = solver.bordered(x_l, l_border)
-    n_panels = m - removed.sum(axis=1) + b_mask.sum(axis=1)
-    border = (added.starts[b_index], added.ends[b_index]) if added.count else None
-    velocity, a_max, a, omega = assemble_fields(
-        problem, old.base, cycle.log_ratio[fields], cycle.beta[fields], (x_w, x_l), (y_w, y_l),
-        l_border, b_mask, border, n_panels,
-    )  # fmt: skip
+    n_panels = m - len(lost_index) - o_mask.sum(axis=1) + border.sum(axis=1)
+    result = _bordered_fields(problem, products, added, border, n_panels)
+    if result is None:
+        return None
+    velocity, a_max, a, omega = result
     if not (np.all(np.isfinite(velocity)) and np.all(np.isfinite(a_max))):
         return None
     condition = np.full(c, np.nan)
@@ -183,99 +156,132 @@ def _padded_inverse_checked(blocks: np.ndarray, mask: np.ndarray) -> np.ndarray 
     return inverse
 
 
-class _ReducedSolver:
-    """``J_KK⁻¹`` of every field from the cycle's ``G``, in two block removals: the lost panels
-    ``B`` shared by all fields (``G' = G - G_:B G_BB⁻¹ G_B:``, applied to vectors, never
-    formed), then each field's own panels ``O`` from ``G'``; plus the bordering of the gained
-    panels."""
+def _reduced_products(
+    cycle: BlockCycle,
+    fields: np.ndarray,
+    lost: np.ndarray,
+    o_index: np.ndarray,
+    o_mask: np.ndarray,
+    added: PanelArrays,
+) -> np.ndarray | None:
+    """``F_k J_KK⁻¹ V_k`` for every field k, (c, 3 + a, 2 + a), from the cycle's ``G``.
 
-    def __init__(
-        self,
-        cycle: BlockCycle,
-        lost: np.ndarray,
-        o_index: np.ndarray,
-        o_mask: np.ndarray,
-        removed: np.ndarray,
-    ) -> None:
-        self.cycle = cycle
-        self.lost = lost
-        self.o_index, self.o_mask = o_index, o_mask
-        self.rows = np.broadcast_to(np.arange(len(o_index))[:, None], o_index.shape)
-        self.keep = ~removed
-        self.ok = False
-        inverse_t = cycle.inverse_t
-        # Columns of G on the lost panels, (b, m), and (G_BB⁻¹)ᵀ.
-        self.lost_columns = inverse_t[lost]
-        lost_block = self.lost_columns[:, lost]  # [j, i] = G[B_i, B_j]
-        lost_inverse = _padded_inverse_checked(lost_block.T[None], np.ones((1, len(lost)), bool))
+    The functionals ``F_k`` (rows) are the velocity at robot k per unit strength on each base
+    panel (x and y), the lengths ``L`` and the rows of ``J`` at the a added panels' control
+    points; the vectors ``V_k`` (columns) are ``W_k``, ``L`` and the columns of ``J`` of the
+    added panels. ``K`` is the base less the ``lost`` panels and field k's own (``o_index``,
+    padded by ``o_mask``). Both removals act on these small products only: with
+    ``f G v``, ``f G_:R``, ``(G v)_R`` and ``G_RR`` for a removed set R,
+    ``f J⁻¹ v = f G v - (f G_:R) G_RR⁻¹ (G v)_R`` (whatever f and v are on R), first for the
+    lost panels, shared by all fields, then for each field's own. None if a removed block is
+    singular or amplifies by more than ``MAX_UPDATE_GROWTH``.
+    """
+    g, g_t = cycle.factor.inverse, cycle.inverse_t
+    base = cycle.sets.base
+    c, w_own = o_index.shape
+    # Velocity at robot k per unit strength on each base panel: u = -(ln(r1/r2) t + β n) / 2π.
+    log_ratio, beta = cycle.log_ratio[fields], cycle.beta[fields]
+    velocity_rows = np.stack(
+        [log_ratio * base.tangents[:, 0] + beta * base.normals[:, 0],
+         log_ratio * base.tangents[:, 1] + beta * base.normals[:, 1]],
+        axis=1,
+    )  # fmt: skip
+    velocity_rows *= -1.0 / TWO_PI  # (c, 2, m)
+    w_products = cycle.w_products[fields]  # (c, m): G W_k
+    shared_rows = np.vstack([base.lengths, cross_influence_matrix(added, base)])  # (1 + a, m)
+    shared_columns = np.column_stack([base.lengths, cross_influence_matrix(base, added)])
+    g_columns = np.column_stack([cycle.l_product, g @ shared_columns[:, 1:]])  # G V, (m, 1 + a)
+    rows_g = shared_rows @ g  # F G, (1 + a, m)
+    n_f, n_v = 3 + added.count, 2 + added.count
+    # Every product over [F, E_O] x [V, E_O], E_O the unit vectors on the field's own panels.
+    own_columns = g_t[o_index]  # (c, w, m): G_:o
+    products = np.empty((c, n_f + w_own, n_v + w_own))
+    products[:, :2, 0] = np.einsum("cdm,cm->cd", velocity_rows, w_products)
+    products[:, :2, 1:n_v] = velocity_rows @ g_columns
+    products[:, :2, n_v:] = np.einsum("cdm,cwm->cdw", velocity_rows, own_columns)
+    products[:, 2:n_f, 0] = w_products @ shared_rows.T
+    products[:, 2:n_f, 1:n_v] = shared_rows @ g_columns
+    products[:, 2:n_f, n_v:] = rows_g[:, o_index].transpose(1, 0, 2)
+    products[:, n_f:, 0] = np.take_along_axis(w_products, o_index, axis=1)
+    products[:, n_f:, 1:n_v] = g_columns[o_index]
+    own_block = np.take_along_axis(
+        own_columns, o_index[:, None, :], axis=2
+    )  # [k, r, s] G[o_s, o_r]
+    products[:, n_f:, n_v:] = own_block.transpose(0, 2, 1)
+    if len(lost):
+        everything = np.ones((1, len(lost)), dtype=bool)
+        lost_inverse = _padded_inverse_checked(g[np.ix_(lost, lost)][None], everything)
         if lost_inverse is None:
-            return
-        self.lost_inverse_t = lost_inverse[0].T
-        # Columns of G' on each field's own panels, (c, w, m), and S = G'_OO.
-        own = self._without_lost(inverse_t[o_index])
-        self.own_columns = np.where(o_mask[..., None], own, 0.0)
-        block = np.take_along_axis(self.own_columns, o_index[:, None, :], axis=2)
-        inverse = _padded_inverse_checked(block.transpose(0, 2, 1), o_mask)
-        if inverse is None:
-            return
-        self.own_inverse = inverse
-        self.has_border = False
-        self.ok = True
+            return None
+        left = np.empty((c, n_f + w_own, len(lost)))  # f G_:B
+        left[:, :2] = velocity_rows @ g[:, lost]
+        left[:, 2:n_f] = rows_g[:, lost]
+        left[:, n_f:] = g[o_index[:, :, None], lost[None, None, :]]
+        right = np.empty((c, len(lost), n_v + w_own))  # (G v)_B
+        right[:, :, 0] = w_products[:, lost]
+        right[:, :, 1:n_v] = g_columns[lost]
+        right[:, :, n_v:] = g[lost[None, :, None], o_index[:, None, :]]
+        products -= left @ (lost_inverse[0] @ right)
+    # Each field's own panels; padding slots carry nothing.
+    products[:, :n_f, n_v:] *= o_mask[:, None, :]
+    products[:, n_f:, :n_v] *= o_mask[:, :, None]
+    own_inverse = _padded_inverse_checked(products[:, n_f:, n_v:], o_mask)
+    if own_inverse is None:
+        return None
+    return products[:, :n_f, :n_v] - products[:, :n_f, n_v:] @ (
+        own_inverse @ products[:, n_f:, :n_v]
+    )
 
-    def _without_lost(self, y: np.ndarray) -> np.ndarray:
-        """``G' h`` from ``y = G h`` (..., m), a new array."""
-        if len(self.lost) == 0:
-            return y.copy()
-        return y - (y[..., self.lost] @ self.lost_inverse_t) @ self.lost_columns
 
-    def kept(self, y: np.ndarray) -> np.ndarray:
-        """From ``y = G h`` (c, m) to ``J_KK⁻¹ h_K``, zero on the removed panels."""
-        return self._without_own(self._without_lost(y))
-
-    def _without_own(self, y: np.ndarray) -> np.ndarray:
-        """From ``y = G' h`` (c, m) to ``J_KK⁻¹ h_K``, zero on the removed panels (in place)."""
-        removed = np.where(self.o_mask, y[self.rows, self.o_index], 0.0)
-        coefficient = np.einsum("crs,cs->cr", self.own_inverse, removed)
-        y -= np.einsum("cr,crm->cm", coefficient, self.own_columns)
-        y *= self.keep
-        return y
-
-    def border(self, added: PanelArrays, b_index: np.ndarray, b_mask: np.ndarray) -> bool:
-        """Prepare the bordering of the ``added`` panels, ``b_index`` (c, w) per field (padded
-        by ``b_mask``); False if a Schur complement cannot be inverted.
-
-        With ``P = G' B`` for the added columns ``B`` and the rows ``C``, field k's
-        ``C J_KK⁻¹ B = C P - (C G'_:O) S⁻¹ P_O``: only (c, a, o) and (c, a, a) arrays per field.
-        """
-        base = self.cycle.sets.base
-        columns = cross_influence_matrix(base, added)  # (m, a): base targets, added sources
-        rows = cross_influence_matrix(added, base)  # (a, m)
-        diag = influence_matrix(added)  # (a, a)
-        products = self._without_lost((self.cycle.factor.inverse @ columns).T)  # (a, m)
-        own_products = np.where(self.o_mask[:, :, None], products.T[self.o_index], 0.0)  # (c, o, a)
-        rows_own = np.matmul(rows, self.own_columns.transpose(0, 2, 1))  # (c, a, o)
-        schur = diag - rows @ products.T + rows_own @ (self.own_inverse @ own_products)
-        field_rows = np.arange(len(b_index))[:, None, None]
-        schur = schur[field_rows, b_index[:, :, None], b_index[:, None, :]]  # (c, w, w)
-        inverse = _padded_inverse_checked(schur, b_mask)
-        if inverse is None:
-            return False
-        self.schur_inverse = inverse
-        self.border_rows, self.products = rows, products
-        self.b_index, self.b_mask = b_index, b_mask
-        self.has_border = True
-        return True
-
-    def bordered(self, x0: np.ndarray, border_rhs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Add the bordered panels to kept solutions ``x0`` (c, m): ``(x, y)`` with y (c, w)."""
-        if not self.has_border:
-            return x0, np.zeros_like(border_rhs)
-        c = len(x0)
-        field_rows = np.broadcast_to(np.arange(c)[:, None], self.b_index.shape)
-        rows_x = (x0 @ self.border_rows.T)[field_rows, self.b_index]  # (c, w)
-        residual = np.where(self.b_mask, border_rhs - rows_x, 0.0)
-        y = np.einsum("kij,kj->ki", self.schur_inverse, residual)
-        y = np.where(self.b_mask, y, 0.0)
-        spread = np.zeros((c, len(self.products)))
-        spread[field_rows[self.b_mask], self.b_index[self.b_mask]] = y[self.b_mask]
-        return x0 - self._without_own(spread @ self.products), y
+def _bordered_fields(
+    problem: FieldProblem,
+    products: np.ndarray,
+    added: PanelArrays,
+    border: np.ndarray,
+    n_panels: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
+    """``(velocity (c, 2) m/s, a_max, a, omega m²/s)`` of every field, its ``border`` (c, a)
+    added panels bordered on by a Schur complement, from :func:`_reduced_products`; None if a
+    Schur complement cannot be inverted."""
+    c, a = border.shape
+    rhs_w = products[:, :3, 0]  # (velocity x, velocity y, L) · J_KK⁻¹ W
+    rhs_l = products[:, :3, 1]  # the same of J_KK⁻¹ L
+    y_w = np.zeros((c, a))
+    y_l = np.zeros((c, a))
+    l_border = np.where(border, added.lengths[None, :], 0.0)
+    if a:
+        schur = influence_matrix(added)[None] - products[:, 3:, 2:]
+        schur_inverse = _padded_inverse_checked(schur, border)
+        if schur_inverse is None:
+            return None
+        free = _free_velocity_batch(
+            np.broadcast_to(added.midpoints, (c, a, 2)),
+            problem.goals,
+            problem.alphas,
+            problem.uniform_speed,
+            problem.goal_strength,
+        )
+        w_border = np.einsum("kai,ai->ka", free, added.normals)
+        residual_w = np.where(border, w_border - products[:, 3:, 0], 0.0)
+        residual_l = np.where(border, l_border - products[:, 3:, 1], 0.0)
+        y_w = np.where(border, np.einsum("kij,kj->ki", schur_inverse, residual_w), 0.0)
+        y_l = np.where(border, np.einsum("kij,kj->ki", schur_inverse, residual_l), 0.0)
+        rhs_w = rhs_w - np.einsum("kfa,ka->kf", products[:, :3, 2:], y_w)
+        rhs_l = rhs_l - np.einsum("kfa,ka->kf", products[:, :3, 2:], y_l)
+    lkw = rhs_w[:, 2] + np.einsum("ka,ka->k", l_border, y_w)
+    lkl = rhs_l[:, 2] + np.einsum("ka,ka->k", l_border, y_l)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        a_max, push = budget_terms(lkw, lkl, problem.goal_strength, problem.ratio)
+    a_max = np.where(n_panels > 0, a_max, np.inf)
+    push = np.where(n_panels > 0, push, 0.0)
+    omega = lkw - push * lkl
+    points = problem.positions
+    velocity = _free_velocity_batch(
+        points, problem.goals, problem.alphas, problem.uniform_speed, problem.goal_strength
+    )
+    velocity = velocity + rhs_w[:, :2] - push[:, None] * rhs_l[:, :2]
+    if a:
+        influence = paired_velocity_influence(points[:, None, :], added.starts, added.ends)
+        influence = np.where(border[..., None], influence, 0.0)
+        velocity = velocity + np.einsum("kai,ka->ki", influence, y_w - push[:, None] * y_l)
+    return velocity, a_max, push, omega
