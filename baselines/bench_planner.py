@@ -14,13 +14,14 @@ robots 0.20 × 0.15 m with random headings, robust configuration. For every size
 - ``local``: a full cycle with the neighbour + far-field approximation.
 
 It also reports the approximation's direction error against the exact field, over the fields
-the planner follows and over those whose goal is not against another body
-(:func:`goal_against_body`). BLAS runs on one thread, and freed heap memory is kept for reuse
-(:func:`~panelnav.planners.memory.retain_freed_memory`; ``--default-malloc`` leaves the C
-library's settings) for every solver timed, naive included. Times are the minimum over
-``--repeats`` runs (the naive ones: at most 3 runs from 51 to 100 robots, 1 above), the runs
-of the solvers compared interleaved (:func:`interleaved_best_ms`); nothing is asserted (machine
-dependent).
+the planner follows, over those whose goal is not against another body
+(:func:`goal_against_body`) and over those that set their robot's velocity in the exact
+planner's cycle (:func:`driving_fields`). BLAS runs on one thread, and freed heap memory is
+kept for reuse (:func:`~panelnav.planners.memory.retain_freed_memory`; ``--default-malloc``
+leaves the C library's settings) for every solver timed, naive included. Times are the minimum
+over ``--repeats`` runs (the naive ones: at most 3 runs from 51 to 100 robots, 1 above), the
+runs of the solvers compared interleaved (:func:`interleaved_best_ms`); nothing is asserted
+(machine dependent).
 """
 
 from __future__ import annotations
@@ -244,6 +245,18 @@ def usable_fields(problem: FieldProblem, a_max: np.ndarray) -> np.ndarray:
     return (a_max > 0) & ~inside & ~covered
 
 
+def driving_fields(planner: PanelMethodPlanner, snapshot: Any, solved: np.ndarray) -> np.ndarray:
+    """(n_p,) fields that set their robot's velocity in ``planner``'s cycle on ``snapshot``:
+    the robot is neither held (``a_max <= 0``, a covered goal, a passage yield, the low-speed
+    hold under the ``u_max`` normalisation) nor snapped, escaping, dodging or driving straight.
+    ``solved``: the snapshot index of each field (from :meth:`PanelMethodPlanner.build_problem`).
+    """
+    flags = planner.plan(snapshot).diagnostics
+    off = ("held", "snapped", "escaped_stagnation", "escaped_inside", "dodged", "straight")
+    others = np.logical_or.reduce([np.asarray(flags[name], dtype=bool) for name in off])
+    return ~others[solved]
+
+
 def goal_against_body(problem: FieldProblem, batch: FieldBatch) -> np.ndarray:
     """(n_p,) fields whose bodies' net response to the free flow outweighs the goal sink,
     ``|Lᵀ K W| > g``: the goal lies against another body, whose nearest panels see the sink's
@@ -349,18 +362,19 @@ def main(argv: list[str] | None = None) -> None:
     print("naive skipped for the approximation-only sizes: the exact solve is not run there")
 
     # Direction error of the approximation against the exact field.
-    errors, usable, absolute, against = [], [], [], []
+    errors, usable, absolute, against, driving = [], [], [], [], []
     error_seeds = (args.seed,) if args.error_seeds is None else args.error_seeds
     for error_seed, layout in itertools.product(error_seeds, range(args.error_layouts)):
         rng = np.random.default_rng([error_seed, args.error_size, layout + 1])
         snapshot = random_layout(args.error_size, rng)
-        problem, _ = exact.build_problem(snapshot)
+        problem, solved = exact.build_problem(snapshot)
         reference = solve_fields_block(problem)
         approx = solve_fields_local(problem, args.neighbours, args.goal_neighbours)
         errors.append(batch_velocity_direction_error_deg(reference, approx))
         absolute.append(np.hypot(*(approx.velocity - reference.velocity).T))
         usable.append(usable_fields(problem, reference.a_max))
         against.append(goal_against_body(problem, reference))
+        driving.append(driving_fields(exact, snapshot, solved))
     error = np.concatenate(errors)
     mask = np.concatenate(usable)
     clear = mask & ~np.concatenate(against)
@@ -373,8 +387,12 @@ def main(argv: list[str] | None = None) -> None:
     for label, values in (
         ("fields followed (a_max>0, goal free)", error[mask]),
         ("  of which goal not against a body", error[clear]),
+        ("  of which drive their robot", error[mask & np.concatenate(driving)]),
         ("all fields", error),
     ):
+        if len(values) == 0:
+            print(f"  {label:<38} n=   0")
+            continue
         print(
             f"  {label:<38} n={len(values):>4}  median {np.median(values):6.2f} deg  "
             f"p90 {np.quantile(values, 0.9):6.2f} deg  p99 {np.quantile(values, 0.99):6.2f} deg  "

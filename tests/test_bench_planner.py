@@ -4,9 +4,12 @@ from __future__ import annotations
 
 import re
 
+import numpy as np
 import pytest
 
 from panelnav.baselines import bench_planner
+from panelnav.planners.field_solvers import solve_fields_block
+from panelnav.planners.multi import PanelConfig, PanelMethodPlanner
 
 
 def test_tiny_run_prints_every_column(capsys: pytest.CaptureFixture[str]) -> None:
@@ -46,6 +49,7 @@ def test_tiny_run_prints_every_column(capsys: pytest.CaptureFixture[str]) -> Non
     assert report is not None and int(report.group(1)) == 24
     report = re.search(r"fields followed .* n=\s*(\d+)\s+median\s+([\d.]+) deg", out)
     assert report is not None and 0 < int(report.group(1)) <= 24 and float(report.group(2)) < 2.0
+    assert re.search(r"of which drive their robot\s+n=\s*\d+", out) is not None
 
 
 def test_timed_runs_are_interleaved() -> None:
@@ -64,3 +68,23 @@ def test_timed_runs_are_interleaved() -> None:
     # One warm-up call each (none for c, which has no runs), then rounds: a and b, then a twice.
     assert calls == ["a", "b", "a", "b", "a", "a"]
     assert times["a"] > 0 and times["b"] > 0 and times["c"] == float("inf")
+
+
+def test_driving_fields_are_the_ones_followed_as_planned() -> None:
+    """A field the planner drives by moves its robot along the field's own direction; the
+    other robots are held, snapped or steered otherwise."""
+    planner = PanelMethodPlanner(PanelConfig.robust())
+    snapshot = bench_planner.random_layout(40, np.random.default_rng([5, 40, 1]))
+    problem, solved = planner.build_problem(snapshot)
+    driving = bench_planner.driving_fields(planner, snapshot, solved)
+    velocities = planner.plan(snapshot).velocities[solved]
+    field = solve_fields_block(problem).velocity
+    assert 0 < driving.sum() < len(driving)
+    moved = velocities[driving]
+    cosine = np.einsum("ki,ki->k", moved, field[driving]) / (
+        np.hypot(*moved.T) * np.hypot(*field[driving].T)
+    )
+    np.testing.assert_allclose(cosine, 1.0, atol=1e-9)
+    speeds = np.hypot(*velocities.T)
+    held = planner.plan(snapshot).diagnostics["held"][solved]
+    assert np.all(speeds[held] == 0.0) and not np.any(held & driving)
