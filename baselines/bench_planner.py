@@ -239,6 +239,18 @@ def best_time_ms(function: Callable[[], Any], repeats: int, clock: str = "wall")
     return 1e3 * best
 
 
+REFERENCE_SIZE = 512
+"""Order of the matrix product timed as the machine's speed reference."""
+
+
+def reference_product_ms(clock: str = "wall", repeats: int = 20) -> float:
+    """Minimum time of one :data:`REFERENCE_SIZE`² float64 matrix product, milliseconds: a
+    yardstick printed before and after the table, so figures from runs on different machines
+    (or on one machine whose speed drifts) can be compared as multiples of it."""
+    matrix = np.random.default_rng(0).standard_normal((REFERENCE_SIZE, REFERENCE_SIZE))
+    return best_time_ms(lambda: matrix @ matrix, repeats, clock)
+
+
 def usable_fields(problem: FieldProblem, a_max: np.ndarray) -> np.ndarray:
     """(n_p,) fields the coordinator would follow: a_max > 0, goal and robot not covered."""
     inside, covered = field_coverage(problem)
@@ -306,6 +318,11 @@ def main(argv: list[str] | None = None) -> None:
         f"layouts: robots {ROBOT_SIZE_M[0]}x{ROBOT_SIZE_M[1]} m in a (sqrt(n)+2) m square, "
         f"4 static boxes (16 panels); robust config; min of {args.repeats} runs, {args.clock} clock"
     )
+    reference_before = reference_product_ms(args.clock)
+    print(
+        f"speed reference: a {REFERENCE_SIZE} x {REFERENCE_SIZE} float64 matrix product takes "
+        f"{reference_before:.2f} ms"
+    )
     header = (
         f"{'robots':>6} {'panels':>6} {'plan ms':>9} {'block ms':>9} {'naive ms':>10} "
         f"{'naive/block':>11} {'naive/plan':>10} {'naive plan ms':>13} {'naive plan/plan':>15} "
@@ -360,6 +377,10 @@ def main(argv: list[str] | None = None) -> None:
             f"naive solve skipped above {args.naive_max} robots (O(n m^3): it would take too long)"
         )
     print("naive skipped for the approximation-only sizes: the exact solve is not run there")
+    print(
+        f"speed reference after the table: {reference_product_ms(args.clock):.2f} ms "
+        f"(before: {reference_before:.2f} ms)"
+    )
 
     # Direction error of the approximation against the exact field.
     errors, usable, absolute, against, driving = [], [], [], [], []

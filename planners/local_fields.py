@@ -1118,7 +1118,10 @@ def solve_fields_local(
     saw the goal bodies' net strength, 0.71°, 2.1°, 4.0°, 21 and 9. The largest, 56°, is one
     field whose goal is against another robot's body and whose velocity nearly cancels at the
     robot (|u| = 0.19 U; 1 % more ``a`` turns it by 13°). Over the fields whose goal is not
-    against a body (``baselines.bench_planner.goal_against_body``) the maximum is 11.9°. Before
+    against a body (``baselines.bench_planner.goal_against_body``) the maximum is 11.9°; over the
+    1481 that set their robot's velocity in the exact planner's cycle
+    (``baselines.bench_planner.driving_fields``; the others are mostly held by the low-speed
+    rule under the ``u_max`` normalisation) it is 5.5°, median 0.46°. Before
     robots stuck to obstacles joined the block and the block saw the far field body by body, 8 +
     4 gave median 0.93°, max 19.5° on the bench's 10 layouts.
 

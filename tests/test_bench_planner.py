@@ -27,6 +27,7 @@ def test_tiny_run_prints_every_column(capsys: pytest.CaptureFixture[str]) -> Non
     )  # fmt: skip
     out = capsys.readouterr().out
     assert "naive plan/plan" in out and "allocator: C library defaults" in out
+    assert re.search(r"speed reference after the table: [\d.]+ ms \(before: [\d.]+ ms\)", out)
     rows = {
         int(line.split()[0]): line.split()
         for line in out.splitlines()
