@@ -81,8 +81,8 @@ def normalise_polygon(vertices: object, name: str = "polygon") -> np.ndarray:
         (k', 2) float array, counter-clockwise, k' >= 3.
 
     Raises:
-        ValueError: wrong shape, non-finite values, fewer than 3 distinct vertices, or (near)
-            zero area.
+        ValueError: wrong shape, non-finite values, fewer than 3 distinct vertices, (near) zero
+            area, or edges that cross or touch (not a simple polygon).
     """
     array = np.asarray(vertices, dtype=float)
     if array.ndim != 2 or array.shape[1] != 2:
@@ -98,6 +98,14 @@ def normalise_polygon(vertices: object, name: str = "polygon") -> np.ndarray:
     area = signed_area(array)
     if abs(area) <= _AREA_TOLERANCE_M2:
         raise ValueError(f"{name} is degenerate (area {area:.3g} m²): {array.tolist()}")
+    crossing = np.flatnonzero(_crossing_edge_pairs(array[None])[0])
+    if len(crossing):
+        first, second = _non_adjacent_edges(len(array))
+        i, j = int(first[crossing[0]]), int(second[crossing[0]])
+        raise ValueError(
+            f"{name} is not a simple polygon: its edges {i} and {j} cross or touch: "
+            f"{array.tolist()}"
+        )
     return array.copy() if area > 0 else array[::-1].copy()
 
 
@@ -133,6 +141,8 @@ def normalise_polygons(polygons: Sequence[object], name: str = "polygons") -> li
         good = (
             step_ok & np.all(np.isfinite(stack), axis=(1, 2)) & (np.abs(area) > _AREA_TOLERANCE_M2)
         )
+        if np.any(good) and size > 3:
+            good[good] = ~_crossing_edge_pairs(stack[good]).any(axis=1)
         oriented = np.where((area > 0)[:, None, None], stack, stack[:, ::-1])
         for i, polygon in zip(rows[good].tolist(), oriented[good], strict=True):
             result[i] = polygon
@@ -161,15 +171,7 @@ def _cross2(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 def is_simple(vertices: np.ndarray) -> bool:
     """Whether a polygon has no two non-adjacent edges that cross or touch."""
-    k = len(vertices)
-    if k <= 3:
-        return True
-    starts = vertices
-    ends = np.roll(vertices, -1, axis=0)
-    i, j = np.triu_indices(k, 2)
-    keep = ~((i == 0) & (j == k - 1))
-    i, j = i[keep], j[keep]
-    return not bool(np.any(segments_touch(starts[i], ends[i], starts[j], ends[j])))
+    return not bool(_crossing_edge_pairs(np.asarray(vertices, dtype=float)[None])[0].any())
 
 
 def segments_touch(p1: np.ndarray, p2: np.ndarray, q1: np.ndarray, q2: np.ndarray) -> np.ndarray:
@@ -196,6 +198,21 @@ def segments_touch(p1: np.ndarray, p2: np.ndarray, q1: np.ndarray, q2: np.ndarra
         | within(q1, q2, p2, o4)
     )
     return proper | touching
+
+
+def _crossing_edge_pairs(stack: np.ndarray) -> np.ndarray:
+    """(g, P) whether each pair of non-adjacent edges of polygons ``stack`` (g, k, 2) crosses or
+    touches; the P pairs are those of :func:`_non_adjacent_edges`. A simple polygon has none."""
+    first, second = _non_adjacent_edges(stack.shape[1])
+    ends = np.roll(stack, -1, axis=1)
+    return segments_touch(stack[:, first], ends[:, first], stack[:, second], ends[:, second])
+
+
+def _non_adjacent_edges(k: int) -> tuple[np.ndarray, np.ndarray]:
+    """Edge index pairs (i, j), i < j, of a closed k-gon that share no vertex."""
+    first, second = np.triu_indices(k, 2)
+    keep = ~((first == 0) & (second == k - 1))
+    return first[keep], second[keep]
 
 
 # ---------------------------------------------------------------------------------------------

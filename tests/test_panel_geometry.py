@@ -79,6 +79,10 @@ def test_repeated_and_closing_vertices_are_dropped() -> None:
         (np.array([[0, 0], [1, 0]]), "at least 3"),
         (np.array([[0, 0], [1, 0], [2, 0]]), "degenerate"),
         (np.array([[0, 0], [1, np.nan], [0, 1]]), "finite"),
+        # A bow tie with area: its first and third edges cross.
+        (np.array([[0, 0], [2, 2], [2, 0], [0, 1]]), r"not a simple polygon: its edges 0 and 2"),
+        # A vertex touching a non-adjacent edge (a pinched hexagon).
+        (np.array([[0, 0], [2, 0], [1, 1], [2, 2], [0, 2], [1, 1.0]]), "not a simple polygon"),
     ],
 )
 def test_bad_polygons_raise_naming_the_argument(bad: np.ndarray, message: str) -> None:
@@ -86,6 +90,12 @@ def test_bad_polygons_raise_naming_the_argument(bad: np.ndarray, message: str) -
         normalise_polygon(bad, "obstacle")
     with pytest.raises(ValueError, match=r"polygons\[1\]"):
         normalise_polygons([square(0, 0, 1), bad])
+
+
+def test_bad_polygons_in_a_stacked_batch_are_named() -> None:
+    stack = np.array([square(0, 0, 1), [[0, 0], [2, 2], [2, 0], [0, 1]]], dtype=float)
+    with pytest.raises(ValueError, match=r"robots\[1\] is not a simple polygon"):
+        normalise_polygons(stack, "robots")
 
 
 def test_batched_normalisation_matches_single() -> None:
