@@ -338,7 +338,8 @@ class PanelMethodPlanner:
         robot_body = np.full(len(snap.positions), -1)
         corners = normalise_polygons(snap.robot_polygons[is_body], "snapshot.robot_polygons")
         # One (r, k, 2) array: every robot polygon has the same vertex count k.
-        stacked = np.array(corners).reshape(len(corners), -1, 2)
+        k = snap.robot_polygons.shape[1]
+        stacked = np.array(corners, dtype=float).reshape(len(corners), k, 2)
         if cfg.robot_obstacle == "doubled":
             centres = stacked.mean(axis=1, keepdims=True)
             robots = list(centres + 2.0 * (stacked - centres))

@@ -755,3 +755,35 @@ def test_paper_example_1_robust_mode_passes_the_gap() -> None:
     )
     assert np.all(np.isfinite(arrival)), arrival
     assert closest > 0.25
+
+
+@pytest.mark.parametrize("solver", ["block", "naive", "local"])
+@pytest.mark.parametrize("mode", ["robust", "paper"])
+def test_no_active_robot_plans_zero_velocities(mode: str, solver: str) -> None:
+    """Every robot removed (inactive, not arrived) or no robot at all: nothing to solve, zero
+    velocities, no error."""
+    import dataclasses
+
+    from panelnav.baselines.bench_planner import random_layout
+
+    config = getattr(PanelConfig, mode)(solver=solver)
+    planner = PanelMethodPlanner(config)
+    snapshot = random_layout(5, np.random.default_rng(1))
+    removed = dataclasses.replace(snapshot, active=np.zeros(5, dtype=bool))
+    result = planner.plan(removed)
+    np.testing.assert_array_equal(result.velocities, np.zeros((5, 2)))
+    assert not result.diagnostics["held"].any()
+    none = slice(0, 0)
+    per_robot = (
+        "positions", "goals", "sizes", "max_speeds", "active", "arrived", "robot_polygons",
+        "headings", "velocities", "angular_velocities", "max_turn_rates",
+    )  # fmt: skip
+    empty = dataclasses.replace(
+        snapshot, agent_ids=(), **{name: getattr(snapshot, name)[none] for name in per_robot}
+    )
+    assert planner.plan(empty).velocities.shape == (0, 2)
+    # One robot left among the removed ones moves, the others stay still.
+    active = np.zeros(5, dtype=bool)
+    active[2] = True
+    velocities = planner.plan(dataclasses.replace(snapshot, active=active)).velocities
+    assert np.hypot(*velocities[2]) > 0 and not velocities[~active].any()
