@@ -73,8 +73,10 @@ class Args:
     """Robot counts timed with the approximation only."""
     naive_max: int = 200
     """Largest robot count for which the naive per-robot solve is run."""
-    repeats: int = 5
-    """Timed runs per measurement (the minimum is reported)."""
+    repeats: int = 15
+    """Timed runs per measurement (the minimum is reported). Fifteen, because the first cycles
+    after a naive run (seconds of other work) are slow and the machine's speed drifts: with 5
+    the 100-robot cycle came out about 30 % slower than in a run of its own."""
     error_size: int = 200
     """Robot count at which the approximation's direction error is measured."""
     error_layouts: int = 10
