@@ -427,6 +427,20 @@ def main(argv: list[str] | None = None) -> None:
         f"  p90 {np.quantile(speed_error, 0.9):.4f}  max {np.max(speed_error):.4f}"
         " (the largest where the goal is against a body)"
     )
+    if len(error_seeds) > 1:
+        # Each seed's layouts are consecutive in the pooled arrays.
+        seed_of = np.repeat(
+            np.repeat(np.arange(len(error_seeds)), args.error_layouts),
+            [len(x) for x in errors],
+        )
+        followed = [error[mask & (seed_of == i)] for i in range(len(error_seeds))]
+        print(
+            "  max over the fields followed, per error seed: "
+            + ", ".join(
+                f"{seed}: {np.max(values):.1f} deg" if len(values) else f"{seed}: -"
+                for seed, values in zip(error_seeds, followed, strict=True)
+            )
+        )
 
 
 if __name__ == "__main__":

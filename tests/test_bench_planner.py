@@ -51,6 +51,7 @@ def test_tiny_run_prints_every_column(capsys: pytest.CaptureFixture[str]) -> Non
     report = re.search(r"fields followed .* n=\s*(\d+)\s+median\s+([\d.]+) deg", out)
     assert report is not None and 0 < int(report.group(1)) <= 24 and float(report.group(2)) < 2.0
     assert re.search(r"of which drive their robot\s+n=\s*\d+", out) is not None
+    assert re.search(r"per error seed: 0: [\d.]+ deg, 3: [\d.]+ deg", out) is not None
 
 
 def test_timed_runs_are_interleaved() -> None:
@@ -89,3 +90,14 @@ def test_driving_fields_are_the_ones_followed_as_planned() -> None:
     speeds = np.hypot(*velocities.T)
     held = planner.plan(snapshot).diagnostics["held"][solved]
     assert np.all(speeds[held] == 0.0) and not np.any(held & driving)
+
+
+def test_per_seed_maxima_match_single_seed_reports(capsys: pytest.CaptureFixture[str]) -> None:
+    common = ["--sizes", "", "--approx-sizes", "", "--error-size", "12", "--error-layouts", "2"]
+    bench_planner.main([*common, "--error-seeds", "0,3"])
+    pooled = re.search(r"per error seed: 0: ([\d.]+) deg, 3: ([\d.]+) deg", capsys.readouterr().out)
+    assert pooled is not None
+    for seed, value in zip((0, 3), pooled.groups(), strict=True):
+        bench_planner.main([*common, "--error-seeds", str(seed)])
+        alone = re.search(r"fields followed .* max\s+([\d.]+) deg", capsys.readouterr().out)
+        assert alone is not None and float(alone.group(1)) == pytest.approx(float(value), abs=0.051)
