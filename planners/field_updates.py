@@ -213,15 +213,26 @@ def _reduced_products(
         lost_inverse = _padded_inverse_checked(g[np.ix_(lost, lost)][None], everything)
         if lost_inverse is None:
             return None
-        left = np.empty((c, n_f + w_own, len(lost)))  # f G_:B
-        left[:, :2] = velocity_rows @ g[:, lost]
-        left[:, 2:n_f] = rows_g[:, lost]
-        left[:, n_f:] = g[o_index[:, :, None], lost[None, None, :]]
-        right = np.empty((c, len(lost), n_v + w_own))  # (G v)_B
-        right[:, :, 0] = w_products[:, lost]
-        right[:, :, 1:n_v] = g_columns[lost]
-        right[:, :, n_v:] = g[lost[None, :, None], o_index[:, None, :]]
-        products -= left @ (lost_inverse[0] @ right)
+        # f G_:B G_BB⁻¹ for the rows that differ per field (the velocity, the own panels) and
+        # for the shared ones; (G v)_B for the columns that differ per field (W_k, the own
+        # panels) and for the shared ones. The shared x shared block is corrected once.
+        field_left = (
+            np.concatenate(
+                [velocity_rows @ g[:, lost], g[o_index[:, :, None], lost[None, None, :]]], axis=1
+            )
+            @ lost_inverse[0]
+        )  # (c, 2 + w, b)
+        shared_left = rows_g[:, lost] @ lost_inverse[0]  # (1 + a, b)
+        field_right = np.concatenate(
+            [w_products[:, lost][:, :, None], g[lost[None, :, None], o_index[:, None, :]]], axis=2
+        )  # (c, b, 1 + w)
+        shared_right = g_columns[lost]  # (b, 1 + a)
+        field_rows = np.r_[0:2, n_f : n_f + w_own][:, None]
+        field_cols = np.r_[0:1, n_v : n_v + w_own][None, :]
+        products[:, field_rows, field_cols] -= field_left @ field_right
+        products[:, field_rows, np.arange(1, n_v)[None, :]] -= field_left @ shared_right
+        products[:, np.arange(2, n_f)[:, None], field_cols] -= shared_left @ field_right
+        products[:, 2:n_f, 1:n_v] -= shared_left @ shared_right
     # Each field's own panels; padding slots carry nothing.
     products[:, :n_f, n_v:] *= o_mask[:, None, :]
     products[:, n_f:, :n_v] *= o_mask[:, :, None]
