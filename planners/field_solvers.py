@@ -390,6 +390,16 @@ def solve_fields_block_cycle(
     return batch, factor, cycle
 
 
+def field_budgets(
+    problem: FieldProblem, lkw: np.ndarray, lkl: np.ndarray, n_panels: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """``(a_max, a)`` of every field from its ``Lᵀ K W`` and ``Lᵀ K L`` (paper Eq. 15); a field
+    without panels (``n_panels == 0``) gets ``a_max = inf`` and ``a = 0``."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        a_max, a = budget_terms(lkw, lkl, problem.goal_strength, problem.ratio)
+    return np.where(n_panels > 0, a_max, np.inf), np.where(n_panels > 0, a, 0.0)
+
+
 def assemble_fields(
     problem: FieldProblem,
     base: PanelArrays,
@@ -425,10 +435,7 @@ def assemble_fields(
     lkw = np.einsum("km,m->k", x_w, lengths) + np.einsum("kw,kw->k", y_w, border_lengths)
     lkl = np.einsum("km,m->k", x_l, lengths) + np.einsum("kw,kw->k", y_l, border_lengths)
     strength = problem.goal_strength
-    with np.errstate(divide="ignore", invalid="ignore"):
-        a_max, a = budget_terms(lkw, lkl, strength, problem.ratio)
-    a_max = np.where(n_panels > 0, a_max, np.inf)
-    a = np.where(n_panels > 0, a, 0.0)
+    a_max, a = field_budgets(problem, lkw, lkl, n_panels)
     strength_base = x_w - a[:, None] * x_l
     strength_border = y_w - a[:, None] * y_l
     omega = np.einsum("km,m->k", strength_base, lengths) + np.einsum(

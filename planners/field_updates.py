@@ -23,7 +23,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from panelnav.planners.field_solvers import BlockCycle, _identity_padded, _padded_groups
+from panelnav.planners.field_solvers import (
+    BlockCycle,
+    _identity_padded,
+    _padded_groups,
+    field_budgets,
+)
 from panelnav.planners.fields import (
     FieldBatch,
     FieldProblem,
@@ -33,7 +38,6 @@ from panelnav.planners.fields import (
 from panelnav.planners.geometry import PanelArrays, concatenate_panels
 from panelnav.planners.panel import (
     TWO_PI,
-    budget_terms,
     cross_influence_matrix,
     influence_matrix,
     paired_velocity_influence,
@@ -281,10 +285,7 @@ def _bordered_fields(
         rhs_l = rhs_l - np.einsum("kfa,ka->kf", products[:, :3, 2:], y_l)
     lkw = rhs_w[:, 2] + np.einsum("ka,ka->k", l_border, y_w)
     lkl = rhs_l[:, 2] + np.einsum("ka,ka->k", l_border, y_l)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        a_max, push = budget_terms(lkw, lkl, problem.goal_strength, problem.ratio)
-    a_max = np.where(n_panels > 0, a_max, np.inf)
-    push = np.where(n_panels > 0, push, 0.0)
+    a_max, push = field_budgets(problem, lkw, lkl, n_panels)
     omega = lkw - push * lkl
     points = problem.positions
     velocity = _free_velocity_batch(
