@@ -32,6 +32,15 @@ _AREA_TOLERANCE_M2 = 1e-14
 # ---------------------------------------------------------------------------------------------
 
 
+def float_array(value: object, name: str) -> np.ndarray:
+    """``value`` as a float array; a value that is not numeric or is ragged raises a
+    ValueError that names ``name``."""
+    try:
+        return np.asarray(value, dtype=float)
+    except (TypeError, ValueError) as error:
+        raise ValueError(f"{name} must be numeric coordinates, got {value!r} ({error})") from None
+
+
 def as_points(points: object, name: str = "points") -> np.ndarray:
     """Validate and return points as a float (N, 2) array.
 
@@ -42,7 +51,7 @@ def as_points(points: object, name: str = "points") -> np.ndarray:
     Raises:
         ValueError: wrong shape or non-finite values.
     """
-    array = np.asarray(points, dtype=float)
+    array = float_array(points, name)
     if array.ndim == 1 and array.shape == (2,):
         array = array[None, :]
     if array.ndim != 2 or array.shape[1] != 2:
@@ -54,7 +63,7 @@ def as_points(points: object, name: str = "points") -> np.ndarray:
 
 def as_point(point: object, name: str = "point") -> np.ndarray:
     """Validate and return one point as a float (2,) array, metres."""
-    array = np.asarray(point, dtype=float)
+    array = float_array(point, name)
     if array.shape != (2,):
         raise ValueError(f"{name} must have shape (2,), got shape {array.shape}: {point!r}")
     if not np.all(np.isfinite(array)):
@@ -84,7 +93,7 @@ def normalise_polygon(vertices: object, name: str = "polygon") -> np.ndarray:
         ValueError: wrong shape, non-finite values, fewer than 3 distinct vertices, (near) zero
             area, or edges that cross or touch (not a simple polygon).
     """
-    array = np.asarray(vertices, dtype=float)
+    array = float_array(vertices, name)
     if array.ndim != 2 or array.shape[1] != 2:
         raise ValueError(f"{name} must have shape (k, 2), got shape {array.shape}")
     if not np.all(np.isfinite(array)):
@@ -122,7 +131,7 @@ def normalise_polygons(polygons: Sequence[object], name: str = "polygons") -> li
         groups = {whole.shape[1]: np.arange(len(arrays))} if whole.shape[1] >= 3 else {}
         stacks = {whole.shape[1]: whole}
     else:
-        arrays = [np.asarray(p, dtype=float) for p in polygons]
+        arrays = [float_array(p, f"{name}[{i}]") for i, p in enumerate(polygons)]
         members: dict[int, list[int]] = {}
         for i, array in enumerate(arrays):
             if array.ndim == 2 and array.shape[1] == 2 and len(array) >= 3:
@@ -333,9 +342,16 @@ def split_segments(
     return starts[parent] + f0 * delta, starts[parent] + f1 * delta, parent
 
 
+def _float_number(value: object, name: str, expected: str) -> float:
+    try:
+        return float(value)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be {expected}, got {value!r}") from None
+
+
 def check_positive(value: float, name: str) -> float:
     """``value`` as a float if it is finite and > 0, else ValueError naming ``name``."""
-    number = float(value)
+    number = _float_number(value, name, "a positive finite number")
     if not math.isfinite(number) or number <= 0.0:
         raise ValueError(f"{name} must be a positive finite number, got {value!r}")
     return number
@@ -343,7 +359,7 @@ def check_positive(value: float, name: str) -> float:
 
 def check_non_negative(value: float, name: str) -> float:
     """``value`` as a float if it is finite and >= 0, else ValueError naming ``name``."""
-    number = float(value)
+    number = _float_number(value, name, "a non-negative finite number")
     if not math.isfinite(number) or number < 0.0:
         raise ValueError(f"{name} must be a non-negative finite number, got {value!r}")
     return number

@@ -41,6 +41,7 @@ from panelnav.planners.geometry import (
     check_positive,
     containing_bodies,
     empty_panels,
+    float_array,
     grow_close_bodies,
     inflate_polygons,
     nearest_points_on_panels,
@@ -276,7 +277,9 @@ def wall_limited_velocities(
 
 def _array(snapshot: Any, name: str, shape: tuple[int, ...]) -> np.ndarray:
     """``snapshot.name`` as a finite float array of ``shape`` (-1: any length)."""
-    value = np.asarray(getattr(snapshot, name), dtype=float)
+    if not hasattr(snapshot, name):
+        raise ValueError(f"snapshot has no field {name!r} (got a {type(snapshot).__name__})")
+    value = float_array(getattr(snapshot, name), f"snapshot.{name}")
     if value.size == 0 and shape[0] in (-1, 0):
         return np.zeros((0, *(s if s >= 0 else 4 for s in shape[1:])))
     wrong = value.ndim != len(shape) or any(

@@ -294,6 +294,10 @@ def test_near_touching_faces_are_ill_conditioned_and_union_with_merging_fixes_it
         ({"goal_strength": 0.0}, "goal_strength"),
         ({"uniform_speed": math.inf}, "uniform_speed"),
         ({"max_panel_length": 0.0}, "max_panel_length"),
+        ({"goal": "north"}, r"goal must be numeric"),
+        ({"ratio": "high"}, r"ratio must be a non-negative finite number, got 'high'"),
+        ({"polygons": [[(0, 0), (1,), (1, 1)]]}, r"polygons\[0\] must be numeric"),
+        ({"polygons": ["abc"]}, r"polygons\[0\] must be numeric"),
     ],
 )
 def test_bad_arguments_raise_value_error(kwargs, message: str) -> None:

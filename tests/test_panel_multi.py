@@ -661,6 +661,14 @@ def test_bad_snapshot_raises_naming_the_field() -> None:
     wrong = WorldSnapshot(**{**snapshot.__dict__, "goals": np.zeros((2, 2))})
     with pytest.raises(ValueError, match="goals"):
         PanelMethodPlanner().plan(wrong)
+    text = WorldSnapshot(**{**snapshot.__dict__, "max_speeds": ["fast"]})
+    with pytest.raises(ValueError, match=r"snapshot.max_speeds must be numeric"):
+        PanelMethodPlanner().plan(text)
+    period = WorldSnapshot(**{**snapshot.__dict__, "control_dt_s": "0.1 s"})
+    with pytest.raises(ValueError, match=r"snapshot.control_dt_s must be a positive"):
+        PanelMethodPlanner().plan(period)
+    with pytest.raises(ValueError, match=r"snapshot has no field 'positions'"):
+        PanelMethodPlanner().plan(object())
 
 
 def test_reset_takes_a_generator_and_planning_is_deterministic() -> None:
