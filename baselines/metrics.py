@@ -18,6 +18,8 @@ from typing import Any
 
 import numpy as np
 
+from panelnav.planners.geometry import closest_points_on_segments
+
 CONTACT_KINDS = ("robot", "static", "moving", "wall")
 """Contact kinds as the env reports them (``infos[agent]["new_contacts"]``)."""
 
@@ -427,12 +429,7 @@ def _point_segment_distances(
     points: np.ndarray, starts: np.ndarray, ends: np.ndarray
 ) -> np.ndarray:
     """(P, S) distances from (P, 2) points to the (S, 2)-(S, 2) segments, metres."""
-    edge = ends - starts  # (S, 2)
-    rel = points[:, None, :] - starts[None, :, :]  # (P, S, 2)
-    length2 = np.maximum(np.einsum("sd,sd->s", edge, edge), 1e-18)
-    t = np.clip(np.einsum("psd,sd->ps", rel, edge) / length2, 0.0, 1.0)
-    nearest = starts[None] + t[..., None] * edge[None]
-    return np.linalg.norm(points[:, None, :] - nearest, axis=-1)
+    return closest_points_on_segments(points[:, None, :], starts, ends)[0]
 
 
 def polygon_clearance(bodies: np.ndarray, polygons: Sequence[np.ndarray]) -> np.ndarray:

@@ -353,9 +353,7 @@ def solve_fields_block_cycle(
     # Right-hand sides: W per robot on base and exposed panels, and L.
     w_base = _normal_free_velocity(base, problem.goals, alphas, uniform, strength)
     exposed_k = exposed.subset(exposed_index.ravel()) if e else _dummy_panels(n)
-    free_exposed = _free_velocity_batch(
-        exposed_k.midpoints.reshape(n, -1, 2), problem.goals, alphas, uniform, strength
-    )
+    free_exposed = problem.free_velocity(exposed_k.midpoints.reshape(n, -1, 2))
     w_exposed = np.einsum("kwi,kwi->kw", free_exposed, exposed_k.normals.reshape(n, -1, 2))
     w_exposed = np.where(exposed_mask, w_exposed, 0.0)
     l_exposed = np.where(exposed_mask, exposed_k.lengths.reshape(n, -1), 0.0)
@@ -434,7 +432,6 @@ def assemble_fields(
     lengths = base.lengths
     lkw = np.einsum("km,m->k", x_w, lengths) + np.einsum("kw,kw->k", y_w, border_lengths)
     lkl = np.einsum("km,m->k", x_l, lengths) + np.einsum("kw,kw->k", y_l, border_lengths)
-    strength = problem.goal_strength
     a_max, a = field_budgets(problem, lkw, lkl, n_panels)
     strength_base = x_w - a[:, None] * x_l
     strength_border = y_w - a[:, None] * y_l
@@ -442,9 +439,7 @@ def assemble_fields(
         "kw,kw->k", strength_border, border_lengths
     )
     points = problem.positions
-    velocity = _free_velocity_batch(
-        points, problem.goals, problem.alphas, problem.uniform_speed, strength
-    )
+    velocity = problem.free_velocity(points)
     velocity = velocity + _induced_velocity(log_ratio, beta, base, strength_base)
     if border_panels is not None:
         influence = paired_velocity_influence(points[:, None, :], *border_panels)

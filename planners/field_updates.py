@@ -32,7 +32,6 @@ from panelnav.planners.field_solvers import (
 from panelnav.planners.fields import (
     FieldBatch,
     FieldProblem,
-    _free_velocity_batch,
     robot_panel_sets,
 )
 from panelnav.planners.geometry import PanelArrays, concatenate_panels
@@ -269,13 +268,7 @@ def _bordered_fields(
         schur_inverse = _padded_inverse_checked(schur, border)
         if schur_inverse is None:
             return None
-        free = _free_velocity_batch(
-            np.broadcast_to(added.midpoints, (c, a, 2)),
-            problem.goals,
-            problem.alphas,
-            problem.uniform_speed,
-            problem.goal_strength,
-        )
+        free = problem.free_velocity(np.broadcast_to(added.midpoints, (c, a, 2)))
         w_border = np.einsum("kai,ai->ka", free, added.normals)
         residual_w = np.where(border, w_border - products[:, 3:, 0], 0.0)
         residual_l = np.where(border, l_border - products[:, 3:, 1], 0.0)
@@ -288,9 +281,7 @@ def _bordered_fields(
     a_max, push = field_budgets(problem, lkw, lkl, n_panels)
     omega = lkw - push * lkl
     points = problem.positions
-    velocity = _free_velocity_batch(
-        points, problem.goals, problem.alphas, problem.uniform_speed, problem.goal_strength
-    )
+    velocity = problem.free_velocity(points)
     velocity = velocity + rhs_w[:, :2] - push[:, None] * rhs_l[:, :2]
     if a:
         influence = paired_velocity_influence(points[:, None, :], added.starts, added.ends)

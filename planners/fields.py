@@ -73,6 +73,19 @@ class FieldProblem:
         heading = self.goals - self.positions
         return np.arctan2(heading[:, 1], heading[:, 0])
 
+    def free_velocity(self, points: np.ndarray) -> np.ndarray:
+        """Uniform flow plus goal sink of each field at its points, world frame, m/s.
+
+        Args:
+            points: (n_p, ..., 2) points of each field, metres.
+
+        Returns:
+            (n_p, ..., 2) velocities.
+        """
+        return _free_velocity_batch(
+            points, self.goals, self.alphas, self.uniform_speed, self.goal_strength
+        )
+
 
 def field_problem(
     bodies: list[np.ndarray],
@@ -243,13 +256,7 @@ def _free_velocity_batch(
 
 def _no_panel_batch(problem: FieldProblem) -> FieldBatch:
     n = problem.n_fields
-    velocity = _free_velocity_batch(
-        problem.positions,
-        problem.goals,
-        problem.alphas,
-        problem.uniform_speed,
-        problem.goal_strength,
-    )
+    velocity = problem.free_velocity(problem.positions)
     return FieldBatch(
         velocity, np.full(n, np.inf), np.zeros(n), np.zeros(n), np.ones(n), np.zeros(n, int)
     )

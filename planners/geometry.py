@@ -653,12 +653,27 @@ def _edge_pair_table(
     return edge_a, edge_b
 
 
-def _point_segment_distance(points: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> np.ndarray:
+def closest_points_on_segments(
+    points: np.ndarray, starts: np.ndarray, ends: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Distance from points to segments and the closest points on them (arrays broadcast).
+
+    Args:
+        points: (..., 2) points, metres.
+        starts, ends: (..., 2) segment end points, metres (a zero-length segment is a point).
+
+    Returns:
+        ``(distance (...), closest (..., 2))``, metres.
+    """
     delta = ends - starts
-    length_sq = np.einsum("...i,...i->...", delta, delta)
+    length_sq = np.maximum(np.einsum("...i,...i->...", delta, delta), 1e-300)
     s = np.clip(np.einsum("...i,...i->...", points - starts, delta) / length_sq, 0.0, 1.0)
     closest = starts + s[..., None] * delta
-    return np.linalg.norm(points - closest, axis=-1)
+    return np.linalg.norm(points - closest, axis=-1), closest
+
+
+def _point_segment_distance(points: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> np.ndarray:
+    return closest_points_on_segments(points, starts, ends)[0]
 
 
 def _points_in_listed_polygons(
@@ -1093,11 +1108,7 @@ def nearest_points_on_panels(points: object, panels: PanelArrays) -> np.ndarray:
     pts = as_points(points, "points")
     if panels.count == 0:
         return np.full_like(pts, np.nan)
-    delta = panels.ends - panels.starts
-    rel = pts[:, None, :] - panels.starts[None, :, :]
-    s = np.clip(np.einsum("nmk,mk->nm", rel, delta) / panels.lengths**2, 0.0, 1.0)
-    closest = panels.starts[None, :, :] + s[..., None] * delta[None, :, :]
-    distance = np.linalg.norm(pts[:, None, :] - closest, axis=-1)
+    distance, closest = closest_points_on_segments(pts[:, None, :], panels.starts, panels.ends)
     best = np.argmin(distance, axis=1)
     return closest[np.arange(len(pts)), best]
 

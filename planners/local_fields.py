@@ -36,7 +36,6 @@ from panelnav.planners.far_field import (
 from panelnav.planners.fields import (
     FieldBatch,
     FieldProblem,
-    _free_velocity_batch,
     _no_panel_batch,
 )
 from panelnav.planners.geometry import (
@@ -1232,13 +1231,7 @@ def solve_fields_local(
         derivative=False,
     )
     w = near_far.w0 + nw[:, 0] + ow[:, 0] - a * (near_far.w1 + nw[:, 1] + ow[:, 1])
-    velocity = _free_velocity_batch(
-        problem.positions,
-        problem.goals,
-        problem.alphas,
-        problem.uniform_speed,
-        problem.goal_strength,
-    )
+    velocity = problem.free_velocity(problem.positions)
     velocity = velocity + np.stack([w.real, -w.imag], axis=1)
     n_panels = group.mask.sum(axis=1) + g_mask.sum(axis=1) + obstacles.visible.sum(axis=1)
     return FieldBatch(velocity, a_max, a, omega, np.full(n, np.nan), n_panels)

@@ -39,6 +39,7 @@ from panelnav.planners.fields import (
 from panelnav.planners.geometry import (
     bounding_boxes,
     check_positive,
+    closest_points_on_segments,
     containing_bodies,
     empty_panels,
     float_array,
@@ -48,6 +49,7 @@ from panelnav.planners.geometry import (
     normalise_polygons,
     polygon_pair_distances,
     segments_clear_of_bodies,
+    signed_area,
     vertex_means,
 )
 from panelnav.planners.local_fields import (
@@ -218,16 +220,10 @@ def wall_extensions(
             else:
                 corners = [(low, inner), (high, inner), (high, outer), (low, outer)]
             box_ = np.array(corners, dtype=float)
-            if signed_area_ccw(box_) < 0:
+            if signed_area(box_) < 0:
                 box_ = box_[::-1]
             boxes.append(box_)
     return boxes
-
-
-def signed_area_ccw(polygon: np.ndarray) -> float:
-    """Shoelace area, m², positive for counter-clockwise vertices."""
-    x, y = polygon[:, 0], polygon[:, 1]
-    return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(np.roll(x, -1), y))
 
 
 def wall_limited_velocities(
@@ -910,14 +906,6 @@ def goal_proxies(
     return goals, moved
 
 
-def _segment_distances(point: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> np.ndarray:
-    """Distances from ``point`` to each segment and the closest points: ((S,), (S, 2))."""
-    ab = ends - starts
-    t = np.clip(np.einsum("ij,ij->i", point - starts, ab) / np.einsum("ij,ij->i", ab, ab), 0, 1)
-    closest = starts + t[:, None] * ab
-    return np.hypot(*(closest - point).T), closest
-
-
 def _proxy_point(
     goal: np.ndarray,
     polygon: np.ndarray,
@@ -930,14 +918,14 @@ def _proxy_point(
     and at least ``margin_m / 2`` from every panel (a sink on a panel makes the system blow up).
     Returns ``goal`` unchanged when no edge gives such a point."""
     starts, ends = polygon, np.roll(polygon, -1, axis=0)
-    distance, closest = _segment_distances(goal, starts, ends)
+    distance, closest = closest_points_on_segments(goal, starts, ends)
     for j in np.argsort(distance):
         edge = ends[j] - starts[j]
         outward = np.array([edge[1], -edge[0]]) / np.hypot(edge[0], edge[1])
         candidate = closest[j] + margin_m * outward
         if len(containing_bodies(candidate[None], bodies)):
             continue
-        if np.min(_segment_distances(candidate, all_starts, all_ends)[0]) < 0.5 * margin_m:
+        if np.min(closest_points_on_segments(candidate, all_starts, all_ends)[0]) < 0.5 * margin_m:
             continue
         return candidate
     return goal

@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from panelnav.planners.base import PlanResult
+from panelnav.planners.geometry import signed_area
 from panelnav.planners.straight import goal_seeking_velocities
 
 
@@ -57,15 +58,10 @@ class OrcaConfig:
             raise ValueError(f"max_neighbours must be an int >= 1, got {self.max_neighbours!r}")
 
 
-def _signed_area(polygon: np.ndarray) -> float:
-    x, y = polygon[:, 0], polygon[:, 1]
-    return 0.5 * float(x[:-1] @ y[1:] - x[1:] @ y[:-1] + x[-1] * y[0] - x[0] * y[-1])
-
-
 def _rvo_vertices(polygon: np.ndarray) -> list[tuple[float, float]]:
     """Vertices in the counter-clockwise order RVO2 needs for a solid obstacle (clockwise
     would make it a hole that agents stay inside)."""
-    ordered = polygon if _signed_area(polygon) >= 0.0 else polygon[::-1]
+    ordered = polygon if signed_area(polygon) >= 0.0 else polygon[::-1]
     return [(float(x), float(y)) for x, y in ordered]
 
 
