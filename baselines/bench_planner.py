@@ -266,7 +266,15 @@ def driving_fields(planner: PanelMethodPlanner, snapshot: Any, solved: np.ndarra
     ``solved``: the snapshot index of each field (from :meth:`PanelMethodPlanner.build_problem`).
     """
     flags = planner.plan(snapshot).diagnostics
-    off = ("held", "snapped", "escaped_stagnation", "escaped_inside", "dodged", "straight")
+    off = (
+        "held",
+        "snapped",
+        "escaped_stagnation",
+        "escaped_inside",
+        "dodged",
+        "straight",
+        "final_approach",
+    )
     others = np.logical_or.reduce([np.asarray(flags[name], dtype=bool) for name in off])
     return ~others[solved]
 

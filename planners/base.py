@@ -21,11 +21,14 @@ class PlanResult:
 
     ``velocities`` is (n, 2), world frame, m/s, one row per robot in snapshot order; rows of
     robots that are not active are zero. ``diagnostics`` maps a name to an (n,) array of
-    per-robot values (planner specific, e.g. ``a_max`` for the panel method).
+    per-robot values (planner specific, e.g. ``a_max`` for the panel method). ``urgent``
+    (n,) bool marks evasive velocities that must be followed at once: a unicycle tracking one
+    drives backwards rather than turning on the spot first (None: none are).
     """
 
     velocities: np.ndarray
     diagnostics: Mapping[str, np.ndarray] = field(default_factory=dict)
+    urgent: np.ndarray | None = None
 
 
 @runtime_checkable

@@ -184,7 +184,9 @@ def is_simple(vertices: np.ndarray) -> bool:
 
 
 def segments_touch(p1: np.ndarray, p2: np.ndarray, q1: np.ndarray, q2: np.ndarray) -> np.ndarray:
-    """Whether segments p1-p2 and q1-q2 cross or touch; arrays (..., 2), result (...)."""
+    """Whether segments p1-p2 and q1-q2 cross or touch; arrays (..., 2), result (...).
+
+    A zero-length segment is a point, which touches a segment it lies on."""
     d = p2 - p1
     e = q2 - q1
     o1 = _cross2(d, q1 - p1)
@@ -195,7 +197,12 @@ def segments_touch(p1: np.ndarray, p2: np.ndarray, q1: np.ndarray, q2: np.ndarra
 
     def within(a: np.ndarray, b: np.ndarray, c: np.ndarray, orientation: np.ndarray) -> np.ndarray:
         length = np.linalg.norm(b - a, axis=-1)
-        distance = np.abs(orientation) / np.maximum(length, 1e-300)
+        # A zero-length segment is the point a.
+        distance = np.where(
+            length > 0.0,
+            np.abs(orientation) / np.maximum(length, 1e-300),
+            np.linalg.norm(c - a, axis=-1),
+        )
         s = np.einsum("...i,...i->...", c - a, b - a) / np.maximum(length**2, 1e-300)
         slack = GEOMETRY_TOLERANCE_M / np.maximum(length, 1e-300)
         return (distance <= GEOMETRY_TOLERANCE_M) & (s >= -slack) & (s <= 1 + slack)
@@ -394,6 +401,42 @@ def segments_clear_of_bodies(
         pairs = pairs[pairs[:, 1] != ignore[pairs[:, 0]]]
         clear[pairs[:, 0]] = False
     return clear
+
+
+def segment_body_distances(
+    starts: np.ndarray, ends: np.ndarray, polygons: Sequence[np.ndarray]
+) -> np.ndarray:
+    """Euclidean distance from each segment to each body, metres; 0 where they meet.
+
+    Args:
+        starts, ends: (c, 2) segment end points, metres.
+        polygons: B CCW bodies (see :func:`normalise_polygon`), metres.
+
+    Returns:
+        (c, B) distances: 0 when the segment touches a body's edge or lies inside it.
+    """
+    starts = np.asarray(starts, dtype=float).reshape(-1, 2)
+    ends = np.asarray(ends, dtype=float).reshape(-1, 2)
+    if not polygons or len(starts) == 0:
+        return np.full((len(starts), len(polygons)), np.inf)
+    edge_starts, edge_ends, edge_body = _stack_polygons(polygons)
+    s0, s1 = starts[:, None, :], ends[:, None, :]
+    e0, e1 = edge_starts[None], edge_ends[None]
+    # Two segments that do not meet are closest at an end point of one of them.
+    gap = np.minimum(
+        np.minimum(
+            closest_points_on_segments(s0, e0, e1)[0], closest_points_on_segments(s1, e0, e1)[0]
+        ),
+        np.minimum(
+            closest_points_on_segments(e0, s0, s1)[0], closest_points_on_segments(e1, s0, s1)[0]
+        ),
+    )
+    gap[segments_touch(s0, s1, e0, e1)] = 0.0
+    first_edge = np.flatnonzero(np.r_[True, edge_body[1:] != edge_body[:-1]])
+    distance = np.minimum.reduceat(gap, first_edge, axis=1)
+    inside = containing_bodies(starts, polygons)
+    distance[inside[:, 0], inside[:, 1]] = 0.0
+    return distance
 
 
 def _stack_polygons(polygons: Sequence[np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -48,6 +48,7 @@ from panelnav.planners.geometry import (
     nearest_points_on_panels,
     normalise_polygons,
     polygon_pair_distances,
+    segment_body_distances,
     segments_clear_of_bodies,
     signed_area,
     vertex_means,
@@ -84,7 +85,9 @@ class PanelPlanResult(PlanResult):
     - ``goal_proxied``: the goal was moved outside a covering robot for the cycle;
     - ``yielded``: waiting because a passage on its way is blocked for now;
     - ``dodged``: stepping out of a moving obstacle's path;
-    - ``straight``: its field failed but the way to the goal is clear, so it drives straight.
+    - ``straight``: its field failed but the way to the goal is clear, so it drives straight;
+    - ``final_approach``: near its goal, held or inside by the inflation only, it drives
+      straight to the goal because the way is physically clear.
     """
 
     def __getattr__(self, name: str) -> np.ndarray:
@@ -268,6 +271,54 @@ def wall_limited_velocities(
         allowed = max_speeds * np.clip((gap - buffer_m) / taper_m, 0.0, 1.0)
         towards = sign * out[:, axis]
         out[:, axis] = np.where(towards > allowed, sign * allowed, out[:, axis])
+    return out
+
+
+def approach_limited_velocities(
+    velocities: np.ndarray,
+    positions: np.ndarray,
+    regions: list[np.ndarray],
+    max_speeds: np.ndarray,
+    taper_m: float,
+) -> np.ndarray:
+    """Velocities whose component towards the nearest of some regions is limited near it.
+
+    A robot just outside a moving obstacle's inflated swept region, whose field leads along
+    or across the obstacle's path, would step back in as soon as it has dodged out, and a
+    unicycle turning between the two directions at the region's edge can be clipped. The speed
+    towards the region is limited to ``max_speed * clip(gap / taper, 0, 1)``, ``gap`` being the
+    distance from the robot's centre to the region: robots slide along the edge of the path
+    and cross it behind the obstacle. Robots inside a region are left unchanged.
+
+    Args:
+        velocities: (c, 2) planned velocities, world frame, m/s.
+        positions: (c, 2) robot centres, metres.
+        regions: CCW polygons (inflated swept regions), metres.
+        max_speeds: (c,) speed limits, m/s.
+        taper_m: distance over which the allowed approach speed falls to 0, metres.
+
+    Returns:
+        (c, 2) limited velocities.
+    """
+    out = np.array(velocities, dtype=float)
+    if not regions or len(out) == 0:
+        return out
+    inside = containing_bodies(positions, regions)
+    for index, region in enumerate(regions):
+        gap, closest = closest_points_on_segments(
+            positions[:, None, :], region[None], np.roll(region, -1, axis=0)[None]
+        )
+        edge = np.argmin(gap, axis=1)
+        rows = np.arange(len(out))
+        distance, nearest = gap[rows, edge], closest[rows, edge]
+        near = (distance < taper_m) & (distance > 0.0)
+        near[inside[inside[:, 1] == index, 0]] = False
+        if not np.any(near):
+            continue
+        away = (positions[near] - nearest[near]) / distance[near, None]
+        towards = -np.einsum("ij,ij->i", out[near], away)
+        allowed = max_speeds[near] * distance[near] / taper_m
+        out[near] += np.maximum(towards - allowed, 0.0)[:, None] * away
     return out
 
 
@@ -468,10 +519,17 @@ class PanelMethodPlanner:
             if cfg.straight_when_field_fails and np.any(failed & ~goal_covered & ~inside):
                 straight = self._clear_straight_lines(snap, failed & ~goal_covered & ~inside)
                 held &= ~straight
-        escaped_inside = moving & ~snapped & ~held & inside & cfg.escape_from_inside
-        stagnant = moving & ~snapped & ~held & ~escaped_inside & field_ok
+        final = np.zeros(n, dtype=bool)
+        if cfg.final_approach_m > 0:
+            blocked = moving & ~snapped & ~straight & (held | inside)
+            blocked &= distance <= cfg.final_approach_m
+            if np.any(blocked):
+                final = self._final_approaches(snap, blocked)
+                held &= ~final
+        escaped_inside = moving & ~snapped & ~held & ~final & inside & cfg.escape_from_inside
+        stagnant = moving & ~snapped & ~held & ~final & ~escaped_inside & field_ok
         stagnant &= speed < cfg.stagnation_speed_ratio * cfg.uniform_speed
-        normal = moving & ~snapped & ~held & ~escaped_inside & ~stagnant & field_ok
+        normal = moving & ~snapped & ~held & ~final & ~escaped_inside & ~stagnant & field_ok
         yielded = np.zeros(n, dtype=bool)
         if cfg.yield_angle_deg is not None and np.any(normal):
             yielded = self._passage_yield(snap, problem, u, normal)
@@ -500,6 +558,11 @@ class PanelMethodPlanner:
         if np.any(straight):
             heading = to_goal[straight] / np.maximum(distance[straight], 1e-12)[:, None]
             velocities[straight] = v_max[straight, None] * heading
+        if np.any(final):
+            step = to_goal[final] / snap.dt
+            step_speed = np.hypot(step[:, 0], step[:, 1])
+            cap = np.minimum(1.0, v_max[final] / np.maximum(step_speed, 1e-300))
+            velocities[final] = step * cap[:, None]
         # Arrival snap: the step that lands on the goal, bounded by v_max * dt.
         if np.any(snapped):
             step = to_goal[snapped] / snap.dt
@@ -517,6 +580,17 @@ class PanelMethodPlanner:
             dodged, directions = self._mover_dodges(snap)
             velocities[dodged] = v_max[dodged, None] * directions[dodged]
             held &= ~dodged
+            final &= ~dodged
+            others = snap.active & ~dodged & ~snapped
+            if np.any(others) and len(snap.mover_centres):
+                movers = self._last_build[0][len(snap.obstacles) - len(snap.mover_centres) :]
+                velocities[others] = approach_limited_velocities(
+                    velocities[others],
+                    snap.positions[others],
+                    movers[: len(snap.mover_centres)],
+                    v_max[others],
+                    cfg.mover_taper_m,
+                )
         if snap.arena is not None:
             radii = 0.5 * np.hypot(snap.sizes[:, 0], snap.sizes[:, 1])
             velocities = wall_limited_velocities(
@@ -546,8 +620,9 @@ class PanelMethodPlanner:
             "yielded": yielded,
             "dodged": dodged,
             "straight": straight,
+            "final_approach": final,
         }
-        return PanelPlanResult(velocities=velocities, diagnostics=diagnostics)
+        return PanelPlanResult(velocities=velocities, diagnostics=diagnostics, urgent=dodged)
 
     def _passage_yield(
         self, snap: _Snapshot, cycle_problem: FieldProblem, u: np.ndarray, candidates: np.ndarray
@@ -667,6 +742,27 @@ class PanelMethodPlanner:
         clear[rows] = segments_clear_of_bodies(
             snap.positions[rows], snap.goals[rows], bodies, robot_body[rows]
         )
+        return clear
+
+    def _final_approaches(self, snap: _Snapshot, robots: np.ndarray) -> np.ndarray:
+        """(n,) bool: selected robots whose straight way to the goal is physically clear.
+
+        Clear means every other robot's body and every obstacle (moving ones as the region
+        they sweep over the look-ahead) stays farther from the segment than the robot's
+        circumradius plus the margin plus what it and the fastest robot cover in one control
+        period.
+        """
+        rows = np.flatnonzero(robots)
+        robots_now = normalise_polygons(snap.robot_polygons, "snapshot.robot_polygons")
+        bodies = [*snap.obstacles, *robots_now]
+        n_obstacles = len(snap.obstacles)
+        distance = segment_body_distances(snap.positions[rows], snap.goals[rows], bodies)
+        distance[np.arange(len(rows)), n_obstacles + rows] = np.inf
+        radius = 0.5 * np.hypot(snap.sizes[rows, 0], snap.sizes[rows, 1])
+        travel = (snap.max_speeds[rows] + snap.max_speeds.max()) * snap.dt
+        needed = radius + self.config.final_approach_margin_m + travel
+        clear = np.zeros(len(snap.positions), dtype=bool)
+        clear[rows] = np.all(distance > needed[:, None], axis=1)
         return clear
 
     def _wall_limited_field(

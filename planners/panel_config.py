@@ -51,6 +51,7 @@ _MODE_DEFAULTS: dict[str, dict[str, Any]] = {
         "dodge_moving_obstacles": True,
         "walls_limit_u_max": True,
         "straight_when_field_fails": True,
+        "final_approach_m": 1.0,
     },
     "paper": {
         "inflation": "half_largest_dimension",
@@ -69,6 +70,7 @@ _MODE_DEFAULTS: dict[str, dict[str, Any]] = {
         "dodge_moving_obstacles": False,
         "walls_limit_u_max": False,
         "straight_when_field_fails": False,
+        "final_approach_m": 0.0,
     },
 }
 
@@ -124,6 +126,16 @@ class PanelConfig:
     at its v_max when that segment keeps out of every other inflated body, instead of holding
     (robust; paper: off). A long constant-strength panel close to the goal (a goal just behind
     a parked robot in a corridor) can make ``a_max`` negative although the way is clear."""
+    final_approach_m: float | None = None
+    """A robot this close to its goal that would hold or escape because its goal or itself lies
+    inside another inflated body (inflation is for planning; the robot may physically fit)
+    drives straight to the goal when that segment keeps every other body, as it physically is,
+    farther than the robot's circumradius plus :attr:`final_approach_margin_m` plus one
+    control period of travel of it and the fastest robot, metres (robust 1.0; paper 0: off).
+    The bodies are checked every cycle. A parked robot whose inflated corner covers the goal of
+    another would otherwise keep it from its goal for ever."""
+    final_approach_margin_m: float = 0.03
+    """Clearance kept by the final approach beyond the robot's circumradius, metres."""
     symmetry_rel_tol: float | None = None
     """Relative tolerance on ``|u|`` for the symmetry step (robust 0.03; paper 0: exact
     equality; spec §3 fix 5)."""
@@ -150,6 +162,10 @@ class PanelConfig:
     would be hit if it stayed) steps aside at its full speed, across the obstacle's line of
     travel, whatever its field says (robust; paper: off). A moving obstacle is kinematic and
     cannot be stopped, so neither holding nor the slow inside escape is safe there."""
+    mover_taper_m: float = 0.15
+    """With ``dodge_moving_obstacles``, a robot closer than this to a moving obstacle's
+    inflated swept region moves towards it no faster than ``v_max * gap / mover_taper_m``,
+    metres (see :func:`approach_limited_velocities`)."""
     walls_limit_u_max: bool | None = None
     """The symmetry step and the ``u_max`` normalisation see each field as the arena walls let
     the robot follow it (a full-speed step along the field, wall-limited, scaled back to
@@ -212,6 +228,8 @@ class PanelConfig:
             "symmetry_rel_tol",
             "goal_proxy_margin_m",
             "moving_lookahead_s",
+            "final_approach_m",
+            "final_approach_margin_m",
         ):
             check_non_negative(getattr(self, name), name)
         for name in ("low_speed_hold_fraction", "escape_speed_fraction"):
@@ -221,6 +239,7 @@ class PanelConfig:
         check_non_negative(self.stagnation_speed_ratio, "stagnation_speed_ratio")
         check_non_negative(self.wall_buffer_m, "wall_buffer_m")
         check_positive(self.wall_taper_m, "wall_taper_m")
+        check_positive(self.mover_taper_m, "mover_taper_m")
         check_positive(self.wall_extension_m, "wall_extension_m")
         if self.yield_angle_deg is not None and not 0.0 < self.yield_angle_deg < 180.0:
             raise ValueError(

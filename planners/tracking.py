@@ -14,7 +14,10 @@ speed and turn rate ``(v_r, ω_r)``:
     ω = ω_r + v_r (k_y e_y + k_θ sin e_θ)
 
 which is asymptotically stable for positive gains and ``v_r > 0`` (Lyapunov). When the
-reference stops (``v_r = 0``) the robot turns on the spot towards the next planned direction.
+reference stops (``v_r = 0``) the robot turns on the spot towards the next planned direction,
+as it does when the planned direction is more than 90° off its heading; a robot allowed to
+reverse (an evasive move that cannot wait for the turn) instead tracks it backwards, as the
+same controller on the robot turned by π, whose forward speed is the robot's backward speed.
 """
 
 from __future__ import annotations
@@ -82,6 +85,7 @@ class UnicycleTracker:
         max_speeds: np.ndarray,
         max_turn_rates: np.ndarray,
         dt: float,
+        reversible: np.ndarray | None = None,
     ) -> np.ndarray:
         """Forward speed and turn rate for every robot to track its planned velocity.
 
@@ -92,6 +96,9 @@ class UnicycleTracker:
             max_speeds: (n,) speed limits, m/s.
             max_turn_rates: (n,) turn-rate limits, rad/s.
             dt: control period, seconds.
+            reversible: (n,) bool, robots that drive backwards when the planned direction is
+                more than 90° off their heading instead of turning on the spot first (None:
+                none).
 
         Returns:
             (n, 2) commands ``(v, ω)`` in m/s and rad/s, within the limits.
@@ -116,6 +123,10 @@ class UnicycleTracker:
         v_ref = np.where(moving, speeds, 0.0)
         w_ref = wrap_angle(planned_heading - previous_heading) / dt
 
+        # A reversing robot is tracked as the robot turned by π, driving forwards.
+        reverse = np.abs(wrap_angle(planned_heading - headings)) > 0.5 * np.pi
+        reverse &= moving & (False if reversible is None else np.asarray(reversible, bool))
+        headings = np.where(reverse, headings + np.pi, headings)
         delta = self.reference[:, :2] - positions
         cos, sin = np.cos(headings), np.sin(headings)
         e_x = cos * delta[:, 0] + sin * delta[:, 1]
@@ -127,6 +138,7 @@ class UnicycleTracker:
         misaligned = np.abs(e_theta) > 0.5 * np.pi
         v = np.where(moving & ~misaligned, v, 0.0)
         w = np.where(moving & ~misaligned, w, cfg.turn_in_place_gain * e_theta)
+        v = np.where(reverse, -v, v)
         return np.column_stack(
             [np.clip(v, -max_speeds, max_speeds), np.clip(w, -max_turn_rates, max_turn_rates)]
         )

@@ -20,6 +20,7 @@ from panelnav.planners.geometry import (
     points_in_polygon,
     polygon_pair_distances,
     polygon_panels,
+    segment_body_distances,
     signed_area,
     split_segments,
     union_boundary_panels,
@@ -310,6 +311,47 @@ def test_grow_close_bodies_grows_only_near_touching_pairs() -> None:
     # Touching bodies are left to the union boundary.
     _, grown = grow_close_bodies([square(0, 0, 1), square(2, 0, 1)], gap=0.03)
     assert not grown.any()
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    bodies=st.lists(convex_polygons(), min_size=1, max_size=3),
+    ends=st.lists(st.floats(-4, 4), min_size=4, max_size=4),
+)
+def test_segment_body_distances_match_dense_sampling(bodies, ends) -> None:
+    bodies = normalise_polygons(bodies)
+    start, end = np.array(ends[:2]), np.array(ends[2:])
+    distance = segment_body_distances(start[None], end[None], bodies)[0]
+    samples = start + np.linspace(0.0, 1.0, 4001)[:, None] * (end - start)
+    spacing = np.hypot(*(end - start)) / 4000
+    for body, found in zip(bodies, distance, strict=True):
+        edges = np.roll(body, -1, axis=0)
+        to_edges = np.min(
+            [
+                np.hypot(*(samples - _closest(samples, a, b)).T)
+                for a, b in zip(body, edges, strict=True)
+            ],
+            axis=0,
+        )
+        sampled = np.where(points_in_polygon(samples, body), 0.0, to_edges).min()
+        # The sampled minimum is an upper bound that misses the true one by < spacing / 2.
+        assert sampled - 0.5 * spacing - 1e-9 <= found <= sampled + 1e-9
+
+
+def _closest(points: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    t = np.clip((points - a) @ (b - a) / max(float((b - a) @ (b - a)), 1e-300), 0.0, 1.0)
+    return a + t[:, None] * (b - a)
+
+
+def test_segment_body_distances_cases() -> None:
+    unit = square(0, 0, 1)
+    starts = np.array([[-3.0, 2.0], [-3.0, 0.0], [-0.5, 0.0], [3.0, 3.0]])
+    ends = np.array([[3.0, 2.0], [3.0, 0.0], [0.5, 0.0], [3.0, 3.0]])
+    distance = segment_body_distances(starts, ends, [unit, square(5, 0, 0.5)])
+    # Passing 1 m above; through it; inside it; a point at a corner's diagonal.
+    np.testing.assert_allclose(distance[:, 0], [1.0, 0.0, 0.0, 2.0 * math.sqrt(2.0)])
+    expected = [math.hypot(1.5, 1.5), 1.5, 4.0, math.hypot(1.5, 2.5)]
+    np.testing.assert_allclose(distance[:, 1], expected)
 
 
 def test_overlapping_box_pairs_matches_brute_force() -> None:

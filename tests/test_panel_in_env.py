@@ -40,8 +40,10 @@ def run_panel(
         diagnostics = policy.last_plan.diagnostics
         moving = live & ~diagnostics["held"] & ~diagnostics["snapped"]
         moving &= ~diagnostics["escaped_stagnation"] & ~diagnostics["escaped_inside"]
-        # Dodging a moving obstacle or driving a clear straight line is not following the field.
+        # Dodging a moving obstacle or driving a clear straight line (a failed field's, or the
+        # final approach to a goal only the inflation covers) is not following the field.
         moving &= ~diagnostics["dodged"] & ~diagnostics["straight"]
+        moving &= ~diagnostics["final_approach"]
         followed += int(moving.sum())
         unconverged += int((moving & ~diagnostics["converged"]).sum())
         _, _, terminations, _, infos = env.step(actions)

@@ -557,6 +557,49 @@ def test_a_failed_field_with_a_clear_way_drives_straight_to_the_goal() -> None:
     assert held.held[6] and not held.straight[6]
 
 
+def test_a_goal_covered_only_by_the_inflation_is_reached_by_the_final_approach() -> None:
+    # The end of a unicycle crossing run: robot 5 parked at 44° on its goal, and its inflated
+    # body's corner covers robot 4's goal, 0.33 m from robot 5's centre, where robot 4 fits.
+    # Goal proxies only move goals off active robots, so robot 4 held there for ever.
+    from panelnav.envs.scenario_library import load_scenario
+
+    scenario = load_scenario("crossing")
+    positions = [
+        (-1.714, -0.18),
+        (-1.713, 0.151),
+        (0.132, -1.708),
+        (-0.168, -1.709),
+        (1.251, 0.076),
+        (1.716, -0.18),
+        (-0.157, 1.704),
+        (0.161, 1.706),
+    ]
+    base = make_snapshot(
+        positions,
+        [robot.goal for robot in scenario.robots],
+        headings=[2.33, 3.1, -1.07, -0.7, 0.29, 0.76, 1.64, 2.1],
+        static=[np.asarray(polygon, float) for polygon in scenario.static_obstacles],
+        active=[i == 4 for i in range(8)],
+        arrived=[i != 4 for i in range(8)],
+        max_speed=0.2,
+    )
+    snapshot = WorldSnapshot(**{**base.__dict__, "walled": True, "arena": scenario.arena.bounds})
+    result = PanelMethodPlanner().plan(snapshot)
+    assert result.goal_covered[4] and result.final_approach[4] and not result.held[4]
+    direction = np.asarray(scenario.robots[4].goal) - np.asarray(positions[4])
+    np.testing.assert_allclose(result.velocities[4], 0.2 * direction / np.hypot(*direction))
+    # Off, too far for it, or without the clearance it needs: the robot holds.
+    for changes in (
+        {"final_approach_m": 0.0},
+        {"final_approach_m": 0.4},
+        {"final_approach_margin_m": 0.15},
+    ):
+        held = PanelMethodPlanner(PanelConfig.robust(**changes)).plan(snapshot)
+        assert held.held[4] and not held.final_approach[4], changes
+        assert not held.velocities[4].any()
+    assert not PanelConfig.paper().final_approach_m
+
+
 def test_segments_clear_of_bodies() -> None:
     from panelnav.planners.geometry import segments_clear_of_bodies
 
