@@ -116,6 +116,8 @@ class _Snapshot:
     """(m, 2) mean vertex of each moving obstacle's current polygon, metres."""
     mover_velocities: np.ndarray
     """(m, 2) moving obstacles' velocities, m/s (zero when the snapshot has none)."""
+    robot_velocities: np.ndarray
+    """(n, 2) robots' current velocities, m/s (zero when the snapshot has none)."""
 
 
 def _read_snapshot(
@@ -148,6 +150,9 @@ def _read_snapshot(
             swept_polygon(p, v * lookahead_s) for p, v in zip(movers, velocities, strict=True)
         ]
     obstacles = (*statics, *movers)
+    robot_velocities = np.zeros((n, 2))
+    if getattr(snapshot, "velocities", None) is not None:
+        robot_velocities = _array(snapshot, "velocities", (n, 2))
     dt = check_positive(snapshot.control_dt_s, "snapshot.control_dt_s")
     arena = None
     n_static = len(snapshot.static_polygons)
@@ -170,6 +175,7 @@ def _read_snapshot(
         n_static,
         mover_centres,
         velocities,
+        robot_velocities,
     )
 
 
@@ -274,6 +280,34 @@ def wall_limited_velocities(
     return out
 
 
+def region_gaps(positions: np.ndarray, regions: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """Distance from points to regions and the unit direction away from each.
+
+    Args:
+        positions: (c, 2) points, metres.
+        regions: R CCW polygons, metres.
+
+    Returns:
+        ``(gap (c, R), away (c, R, 2))``: the distance to each region's boundary (0 inside it)
+        and the unit vector from its nearest boundary point to the point (0 inside it).
+    """
+    gap = np.zeros((len(positions), len(regions)))
+    away = np.zeros((len(positions), len(regions), 2))
+    rows = np.arange(len(positions))
+    for index, region in enumerate(regions):
+        edges, closest = closest_points_on_segments(
+            positions[:, None, :], region[None], np.roll(region, -1, axis=0)[None]
+        )
+        nearest = np.argmin(edges, axis=1)
+        gap[:, index] = edges[rows, nearest]
+        offset = positions - closest[rows, nearest]
+        away[:, index] = offset / np.maximum(gap[:, index], 1e-300)[:, None]
+    inside = containing_bodies(positions, regions)
+    gap[inside[:, 0], inside[:, 1]] = 0.0
+    away[inside[:, 0], inside[:, 1]] = 0.0
+    return gap, away
+
+
 def approach_limited_velocities(
     velocities: np.ndarray,
     positions: np.ndarray,
@@ -281,14 +315,14 @@ def approach_limited_velocities(
     max_speeds: np.ndarray,
     taper_m: float,
 ) -> np.ndarray:
-    """Velocities whose component towards the nearest of some regions is limited near it.
+    """Velocities whose component towards each of some regions is limited near it.
 
     A robot just outside a moving obstacle's inflated swept region, whose field leads along
-    or across the obstacle's path, would step back in as soon as it has dodged out, and a
-    unicycle turning between the two directions at the region's edge can be clipped. The speed
-    towards the region is limited to ``max_speed * clip(gap / taper, 0, 1)``, ``gap`` being the
-    distance from the robot's centre to the region: robots slide along the edge of the path
-    and cross it behind the obstacle. Robots inside a region are left unchanged.
+    or across the obstacle's path, would step back in as soon as it has dodged out. The speed
+    towards the region is limited to ``max_speed * gap / taper`` within ``taper`` of it,
+    ``gap`` being the distance from the robot's centre to the region: robots slide along the
+    edge of the path and cross it behind the obstacle. Robots inside a region are left
+    unchanged.
 
     Args:
         velocities: (c, 2) planned velocities, world frame, m/s.
@@ -303,22 +337,12 @@ def approach_limited_velocities(
     out = np.array(velocities, dtype=float)
     if not regions or len(out) == 0:
         return out
-    inside = containing_bodies(positions, regions)
-    for index, region in enumerate(regions):
-        gap, closest = closest_points_on_segments(
-            positions[:, None, :], region[None], np.roll(region, -1, axis=0)[None]
-        )
-        edge = np.argmin(gap, axis=1)
-        rows = np.arange(len(out))
-        distance, nearest = gap[rows, edge], closest[rows, edge]
-        near = (distance < taper_m) & (distance > 0.0)
-        near[inside[inside[:, 1] == index, 0]] = False
-        if not np.any(near):
-            continue
-        away = (positions[near] - nearest[near]) / distance[near, None]
-        towards = -np.einsum("ij,ij->i", out[near], away)
-        allowed = max_speeds[near] * distance[near] / taper_m
-        out[near] += np.maximum(towards - allowed, 0.0)[:, None] * away
+    gap, away = region_gaps(positions, regions)
+    for index in range(len(regions)):
+        towards = -np.einsum("ij,ij->i", out, away[:, index])
+        allowed = max_speeds * gap[:, index] / taper_m
+        excess = np.where(gap[:, index] < taper_m, np.maximum(towards - allowed, 0.0), 0.0)
+        out += excess[:, None] * away[:, index]
     return out
 
 
@@ -802,9 +826,13 @@ class PanelMethodPlanner:
         """Active robots in the path of a moving obstacle, and the unit direction each steps.
 
         A robot is in the path when its centre lies inside the inflated region a moving
-        obstacle sweeps over the look-ahead. It steps across the obstacle's line of travel, to
-        the side of that line it is already on (away from the obstacle's centre when the
-        obstacle is not moving). With several obstacles the nearest one decides.
+        obstacle sweeps over the look-ahead, or lies within ``mover_taper_m`` of it while its
+        current velocity takes it towards the region faster than the approach limit there
+        (:func:`approach_limited_velocities`): a unicycle moves along its heading, not its
+        planned direction, and would otherwise chatter in and out of the region's edge. It
+        steps across the obstacle's line of travel, to the side of that line it is already on
+        (away from the obstacle's centre when the obstacle is not moving). With several
+        obstacles the nearest one decides.
 
         Returns:
             ``(dodged (n,) bool, directions (n, 2))``, world frame.
@@ -819,7 +847,11 @@ class PanelMethodPlanner:
         first_mover = len(snap.obstacles) - n_movers
         movers = list(bodies[first_mover : len(snap.obstacles)])
         robots = np.flatnonzero(snap.active)
-        pairs = containing_bodies(snap.positions[robots], movers)
+        gap, away = region_gaps(snap.positions[robots], movers)
+        approach = -np.einsum("ij,imj->im", snap.robot_velocities[robots], away)
+        allowed = snap.max_speeds[robots, None] * gap / self.config.mover_taper_m
+        entering = (gap < self.config.mover_taper_m) & (approach > allowed + 1e-9)
+        pairs = np.argwhere((gap == 0.0) | entering)
         if len(pairs) == 0:
             return dodged, directions
         robot = robots[pairs[:, 0]]

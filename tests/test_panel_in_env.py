@@ -73,6 +73,7 @@ def test_panel_method_solves_the_paper_scenarios_without_contact(scenario, dynam
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("dynamics", ["holonomic", "unicycle"])
 @pytest.mark.parametrize(
     ("scenario", "params"),
     [
@@ -81,10 +82,11 @@ def test_panel_method_solves_the_paper_scenarios_without_contact(scenario, dynam
         ("crossing", {}),
         ("doorway", {}),
         ("random_clutter", {"seed": 3}),
+        ("random_clutter", {"seed": 5, "n_robots": 4, "n_obstacles": 6, "n_moving": 2}),
     ],
 )
-def test_panel_method_on_standard_scenarios(scenario, params) -> None:
-    env, arrivals, contacts, unconverged, _ = run_panel(scenario, "holonomic", **params)
+def test_panel_method_on_standard_scenarios(scenario, params, dynamics) -> None:
+    env, arrivals, contacts, unconverged, _ = run_panel(scenario, dynamics, **params)
     assert len(arrivals) == len(env.unwrapped.possible_agents)
     assert contacts == [] and unconverged == 0
 

@@ -646,6 +646,34 @@ def test_arena_walls_limit_the_approach_instead_of_enclosing_the_field() -> None
     np.testing.assert_allclose(pushed, [[0.0, 0.1]])
 
 
+def test_approach_to_a_moving_obstacles_path_is_limited_near_it() -> None:
+    from panelnav.planners.multi import approach_limited_velocities
+
+    region = box(-1.0, -0.5, 1.0, 0.5)  # an obstacle's inflated swept region
+    positions = np.array([[0.0, 0.55], [0.0, 0.6], [0.0, 1.0], [0.0, 0.0], [0.0, 0.55]])
+    velocities = np.array([[0.1, -0.2], [0.0, -0.2], [0.0, -0.2], [0.0, 0.2], [0.1, 0.2]])
+    out = approach_limited_velocities(velocities, positions, [region], np.full(5, 0.2), 0.15)
+    # 5 cm from it: 1/3 of v_max towards it, the part along it kept; 10 cm: 2/3; beyond the
+    # taper, inside it (the dodge's business) or moving away: unchanged.
+    np.testing.assert_allclose(out[0], [0.1, -0.2 / 3])
+    np.testing.assert_allclose(out[1], [0.0, -0.4 / 3])
+    np.testing.assert_allclose(out[2:], velocities[2:])
+    assert approach_limited_velocities(velocities, positions, [], np.ones(5), 0.15) is not None
+
+
+def test_a_dodge_is_marked_urgent_for_the_tracker() -> None:
+    from panelnav.envs.snapshot import WorldSnapshot as Snapshot
+
+    base = make_snapshot([(0.0, 0.0)], [(0.0, 3.0)], max_speed=0.2)
+    mover = box(-0.6, -0.1, -0.4, 0.1)
+    snapshot = Snapshot(
+        **{**base.__dict__, "moving_polygons": (mover,), "moving_velocities": np.array([[0.3, 0]])}
+    )
+    result = PanelMethodPlanner().plan(snapshot)
+    assert result.dodged[0] and result.urgent[0]
+    np.testing.assert_allclose(result.velocities[0], [0.0, 0.2])  # across its line of travel
+
+
 def test_goal_on_an_active_robot_is_moved_out_for_the_cycle() -> None:
     # Robot 0's goal is robot 1's start (a swap): holding would deadlock both.
     snapshot = make_snapshot([(-1.0, 0.0), (1.0, 0.0)], [(1.0, 0.0), (-1.0, 0.0)])
