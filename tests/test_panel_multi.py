@@ -674,6 +674,35 @@ def test_a_dodge_is_marked_urgent_for_the_tracker() -> None:
     np.testing.assert_allclose(result.velocities[0], [0.0, 0.2])  # across its line of travel
 
 
+def test_a_robot_entering_a_moving_obstacles_path_dodges_before_it_is_inside() -> None:
+    from panelnav.envs.snapshot import WorldSnapshot as Snapshot
+
+    base = make_snapshot([(0.0, 0.0)], [(3.0, 0.0)], max_speed=0.2)
+    mover = box(-0.6, -0.1, -0.4, 0.1)  # heading +x at 0.3 m/s, swept region ahead of it
+    planner = PanelMethodPlanner()
+
+    def plan(y: float, velocity: tuple[float, float]):
+        snapshot = Snapshot(
+            **{
+                **base.__dict__,
+                "positions": np.array([[0.0, y]]),
+                "velocities": np.array([velocity]),
+                "moving_polygons": (mover,),
+                "moving_velocities": np.array([[0.3, 0.0]]),
+            }
+        )
+        return planner.plan(snapshot)
+
+    # The swept region, inflated by the robot's circumradius, reaches y = 0.225; 5 cm beyond
+    # its edge the robot is clear while it stands still or drives along the path ...
+    assert not plan(0.275, (0.0, 0.0)).dodged[0]
+    assert not plan(0.275, (0.2, 0.0)).dodged[0]
+    # ... and dodges (up, away from the path) when it is already moving into it.
+    entering = plan(0.275, (0.0, -0.2))
+    assert entering.dodged[0]
+    np.testing.assert_allclose(entering.velocities[0], [0.0, 0.2])
+
+
 def test_goal_on_an_active_robot_is_moved_out_for_the_cycle() -> None:
     # Robot 0's goal is robot 1's start (a swap): holding would deadlock both.
     snapshot = make_snapshot([(-1.0, 0.0), (1.0, 0.0)], [(1.0, 0.0), (-1.0, 0.0)])
