@@ -607,11 +607,10 @@ class PanelMethodPlanner:
             final &= ~dodged
             others = snap.active & ~dodged & ~snapped
             if np.any(others) and len(snap.mover_centres):
-                movers = self._last_build[0][len(snap.obstacles) - len(snap.mover_centres) :]
                 velocities[others] = approach_limited_velocities(
                     velocities[others],
                     snap.positions[others],
-                    movers[: len(snap.mover_centres)],
+                    self._mover_regions(snap),
                     v_max[others],
                     cfg.mover_taper_m,
                 )
@@ -822,6 +821,12 @@ class PanelMethodPlanner:
         drive_speed[rows] = np.hypot(drive[rows, 0], drive[rows, 1])
         return drive, drive_speed
 
+    def _mover_regions(self, snap: _Snapshot) -> list[np.ndarray]:
+        """The moving obstacles' bodies of this cycle's fields: the regions they sweep over the
+        look-ahead, inflated (CCW, metres)."""
+        end = len(snap.obstacles)
+        return list(self._last_build[0][end - len(snap.mover_centres) : end])
+
     def _mover_dodges(self, snap: _Snapshot) -> tuple[np.ndarray, np.ndarray]:
         """Active robots in the path of a moving obstacle, and the unit direction each steps.
 
@@ -843,9 +848,7 @@ class PanelMethodPlanner:
         n_movers = len(snap.mover_centres)
         if n_movers == 0 or not np.any(snap.active):
             return dodged, directions
-        bodies = self._last_build[0]
-        first_mover = len(snap.obstacles) - n_movers
-        movers = list(bodies[first_mover : len(snap.obstacles)])
+        movers = self._mover_regions(snap)
         robots = np.flatnonzero(snap.active)
         gap, away = region_gaps(snap.positions[robots], movers)
         approach = -np.einsum("ij,imj->im", snap.robot_velocities[robots], away)
