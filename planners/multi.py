@@ -606,11 +606,13 @@ class PanelMethodPlanner:
             held &= ~dodged
             final &= ~dodged
             others = snap.active & ~dodged & ~snapped
-            if np.any(others) and len(snap.mover_centres):
+            travelling = np.hypot(*snap.mover_velocities.T) > 0.0
+            if np.any(others) and np.any(travelling):
+                regions = self._mover_regions(snap)
                 velocities[others] = approach_limited_velocities(
                     velocities[others],
                     snap.positions[others],
-                    self._mover_regions(snap),
+                    [region for region, on in zip(regions, travelling, strict=True) if on],
                     v_max[others],
                     cfg.mover_taper_m,
                 )
@@ -831,8 +833,9 @@ class PanelMethodPlanner:
         """Active robots in the path of a moving obstacle, and the unit direction each steps.
 
         A robot is in the path when its centre lies inside the inflated region a moving
-        obstacle sweeps over the look-ahead, or lies within ``mover_taper_m`` of it while its
-        current velocity takes it towards the region faster than the approach limit there
+        obstacle sweeps over the look-ahead, or lies within ``mover_taper_m`` of it, the
+        obstacle travelling, while its current velocity takes it towards the region faster
+        than the approach limit there
         (:func:`approach_limited_velocities`): a unicycle moves along its heading, not its
         planned direction, and would otherwise chatter in and out of the region's edge. It
         steps across the obstacle's line of travel, to the side of that line it is already on
@@ -853,7 +856,9 @@ class PanelMethodPlanner:
         gap, away = region_gaps(snap.positions[robots], movers)
         approach = -np.einsum("ij,imj->im", snap.robot_velocities[robots], away)
         allowed = snap.max_speeds[robots, None] * gap / self.config.mover_taper_m
+        travelling = np.hypot(*snap.mover_velocities.T) > 0.0
         entering = (gap < self.config.mover_taper_m) & (approach > allowed + 1e-9)
+        entering &= travelling[None, :]
         pairs = np.argwhere((gap == 0.0) | entering)
         if len(pairs) == 0:
             return dodged, directions

@@ -163,9 +163,10 @@ class PanelConfig:
     travel, whatever its field says (robust; paper: off). A moving obstacle is kinematic and
     cannot be stopped, so neither holding nor the slow inside escape is safe there."""
     mover_taper_m: float = 0.15
-    """With ``dodge_moving_obstacles``, a robot closer than this to a moving obstacle's
+    """With ``dodge_moving_obstacles``, a robot closer than this to a travelling obstacle's
     inflated swept region moves towards it no faster than ``v_max * gap / mover_taper_m``,
-    metres (see :func:`approach_limited_velocities`)."""
+    metres (see :func:`approach_limited_velocities`); one that its current velocity takes in
+    faster dodges. An obstacle standing still is a body of every field like the others."""
     walls_limit_u_max: bool | None = None
     """The symmetry step and the ``u_max`` normalisation see each field as the arena walls let
     the robot follow it (a full-speed step along the field, wall-limited, scaled back to
