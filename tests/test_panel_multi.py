@@ -681,14 +681,14 @@ def test_a_robot_entering_a_moving_obstacles_path_dodges_before_it_is_inside() -
     mover = box(-0.6, -0.1, -0.4, 0.1)  # heading +x at 0.3 m/s, swept region ahead of it
     planner = PanelMethodPlanner()
 
-    def plan(y: float, velocity: tuple[float, float]):
+    def plan(y: float, velocity: tuple[float, float], mover_speed: float = 0.3):
         snapshot = Snapshot(
             **{
                 **base.__dict__,
                 "positions": np.array([[0.0, y]]),
                 "velocities": np.array([velocity]),
-                "moving_polygons": (mover,),
-                "moving_velocities": np.array([[0.3, 0.0]]),
+                "moving_polygons": (mover if mover_speed else mover + [0.5, 0.0],),
+                "moving_velocities": np.array([[mover_speed, 0.0]]),
             }
         )
         return planner.plan(snapshot)
@@ -701,6 +701,9 @@ def test_a_robot_entering_a_moving_obstacles_path_dodges_before_it_is_inside() -
     entering = plan(0.275, (0.0, -0.2))
     assert entering.dodged[0]
     np.testing.assert_allclose(entering.velocities[0], [0.0, 0.2])
+    # An obstacle standing still (there, above the robot's x) is a body of the field like any
+    # other: no dodge at its edge.
+    assert not plan(0.275, (0.0, -0.2), mover_speed=0.0).dodged[0]
 
 
 def test_goal_on_an_active_robot_is_moved_out_for_the_cycle() -> None:
