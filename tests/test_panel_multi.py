@@ -687,7 +687,7 @@ def test_a_robot_entering_a_moving_obstacles_path_dodges_before_it_is_inside() -
                 **base.__dict__,
                 "positions": np.array([[0.0, y]]),
                 "velocities": np.array([velocity]),
-                "moving_polygons": (mover if mover_speed else mover + [0.5, 0.0],),
+                "moving_polygons": (mover if mover_speed else mover + np.array([0.5, 0.0]),),
                 "moving_velocities": np.array([[mover_speed, 0.0]]),
             }
         )
