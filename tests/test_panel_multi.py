@@ -518,14 +518,27 @@ def test_a_robot_waits_for_a_passage_another_robot_blocks(solver: str, extra: in
     assert not planner.plan(moved).diagnostics["yielded"].any()
 
 
+def crossing_end(positions, headings, driving: int) -> WorldSnapshot:
+    """The end of a ``crossing`` run: every robot parked at the given pose but ``driving``."""
+    from panelnav.envs.scenario_library import load_scenario
+
+    scenario = load_scenario("crossing")
+    base = make_snapshot(
+        positions,
+        [robot.goal for robot in scenario.robots],
+        headings=headings,
+        static=[np.asarray(polygon, float) for polygon in scenario.static_obstacles],
+        active=[i == driving for i in range(8)],
+        arrived=[i != driving for i in range(8)],
+        max_speed=0.2,
+    )
+    return WorldSnapshot(**{**base.__dict__, "walled": True, "arena": scenario.arena.bounds})
+
+
 def test_a_failed_field_with_a_clear_way_drives_straight_to_the_goal() -> None:
     # The end of a crossing run: seven robots parked on their goals at the arms' ends; robot 6
     # is still in the junction. Its goal lies 7 cm from the inflated body of robot 7, parked
     # 0.3 m beside it, and its field has a_max < 0, but the straight way up the arm is clear.
-    from panelnav.envs.scenario_library import load_scenario
-
-    scenario = load_scenario("crossing")
-    static = [np.asarray(polygon, float) for polygon in scenario.static_obstacles]
     positions = [
         (-1.7142, -0.1308),
         (-1.7183, 0.1553),
@@ -537,20 +550,11 @@ def test_a_failed_field_with_a_clear_way_drives_straight_to_the_goal() -> None:
         (0.1429, 1.7093),
     ]
     headings = np.array([1.0, 1.0, -0.5, -0.5, 0.0, 0.0, 0.5, 0.5]) * math.pi
-    base = make_snapshot(
-        positions,
-        [robot.goal for robot in scenario.robots],
-        headings=headings,
-        static=static,
-        active=[i == 6 for i in range(8)],
-        arrived=[i != 6 for i in range(8)],
-        max_speed=0.2,
-    )
-    snapshot = WorldSnapshot(**{**base.__dict__, "walled": True, "arena": scenario.arena.bounds})
+    snapshot = crossing_end(positions, headings, driving=6)
     result = PanelMethodPlanner().plan(snapshot)
     assert not result.a_max[6] > 0
     assert result.straight[6] and not result.held[6]
-    direction = np.asarray(scenario.robots[6].goal) - np.asarray(positions[6])
+    direction = snapshot.goals[6] - np.asarray(positions[6])
     expected = 0.2 * direction / np.hypot(*direction)
     np.testing.assert_allclose(result.velocities[6], expected, atol=1e-9)
     held = PanelMethodPlanner(PanelConfig.robust(straight_when_field_fails=False)).plan(snapshot)
@@ -561,9 +565,6 @@ def test_a_goal_covered_only_by_the_inflation_is_reached_by_the_final_approach()
     # The end of a unicycle crossing run: robot 5 parked at 44° on its goal, and its inflated
     # body's corner covers robot 4's goal, 0.33 m from robot 5's centre, where robot 4 fits.
     # Goal proxies only move goals off active robots, so robot 4 held there for ever.
-    from panelnav.envs.scenario_library import load_scenario
-
-    scenario = load_scenario("crossing")
     positions = [
         (-1.714, -0.18),
         (-1.713, 0.151),
@@ -574,19 +575,11 @@ def test_a_goal_covered_only_by_the_inflation_is_reached_by_the_final_approach()
         (-0.157, 1.704),
         (0.161, 1.706),
     ]
-    base = make_snapshot(
-        positions,
-        [robot.goal for robot in scenario.robots],
-        headings=[2.33, 3.1, -1.07, -0.7, 0.29, 0.76, 1.64, 2.1],
-        static=[np.asarray(polygon, float) for polygon in scenario.static_obstacles],
-        active=[i == 4 for i in range(8)],
-        arrived=[i != 4 for i in range(8)],
-        max_speed=0.2,
-    )
-    snapshot = WorldSnapshot(**{**base.__dict__, "walled": True, "arena": scenario.arena.bounds})
+    headings = [2.33, 3.1, -1.07, -0.7, 0.29, 0.76, 1.64, 2.1]
+    snapshot = crossing_end(positions, headings, driving=4)
     result = PanelMethodPlanner().plan(snapshot)
     assert result.goal_covered[4] and result.final_approach[4] and not result.held[4]
-    direction = np.asarray(scenario.robots[4].goal) - np.asarray(positions[4])
+    direction = snapshot.goals[4] - np.asarray(positions[4])
     np.testing.assert_allclose(result.velocities[4], 0.2 * direction / np.hypot(*direction))
     # Off, too far for it, or without the clearance it needs: the robot holds.
     for changes in (
