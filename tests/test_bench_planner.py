@@ -40,7 +40,10 @@ def test_tiny_run_prints_every_column(capsys: pytest.CaptureFixture[str]) -> Non
         assert len(cells) == 8 and cells[-1] == "-"
         plan, naive_plan, ratio = float(cells[0]), float(cells[5]), float(cells[6].rstrip("x"))
         assert plan > 0 and naive_plan > 0
-        assert ratio == pytest.approx(naive_plan / plan, rel=0.06)
+        # Every cell is printed to 0.1: the ratio of the rounded times, widened by that.
+        lowest = (naive_plan - 0.05) / (plan + 0.05) - 0.05
+        highest = (naive_plan + 0.05) / max(plan - 0.05, 1e-9) + 0.05
+        assert lowest <= ratio <= highest
     assert rows[12][2:9] == ["-", "-", "skipped", "-", "-", "-", "-"]
     assert float(rows[12][-1]) > 0
     # The error report pools one layout of each error seed: up to 24 fields (7 nearest exactly,
