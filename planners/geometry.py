@@ -373,70 +373,74 @@ def check_non_negative(value: float, name: str) -> float:
 
 
 def segments_clear_of_bodies(
-    starts: np.ndarray, ends: np.ndarray, polygons: Sequence[np.ndarray], ignore: np.ndarray
+    starts: np.ndarray,
+    ends: np.ndarray,
+    polygons: Sequence[np.ndarray],
+    ignore: np.ndarray,
+    clearance: float | np.ndarray = 0.0,
 ) -> np.ndarray:
-    """Whether each segment keeps out of every body but one.
+    """Whether each segment keeps farther than ``clearance`` from every body but one.
+
+    Only bodies whose bounding box comes within the clearance of the segment's are measured,
+    so the cost grows with the close pairs, not with segments times bodies.
 
     Args:
         starts, ends: (c, 2) segment end points, metres.
         polygons: CCW bodies (see :func:`normalise_polygon`), metres.
-        ignore: (c,) body each segment may cross (-1 for none).
+        ignore: (c,) body each segment may come close to or cross (-1 for none).
+        clearance: distance to keep, metres, one for all or (c,); 0: the segment must not
+            touch an edge of another body nor lie inside one.
 
     Returns:
-        (c,) bool: True when the segment neither touches an edge of another body nor ends
-        inside one.
+        (c,) bool.
     """
     starts = np.asarray(starts, dtype=float).reshape(-1, 2)
     ends = np.asarray(ends, dtype=float).reshape(-1, 2)
     ignore = np.asarray(ignore, dtype=int).reshape(-1)
+    needed = np.broadcast_to(np.asarray(clearance, dtype=float), (len(starts),))
     clear = np.ones(len(starts), dtype=bool)
     if not polygons or len(starts) == 0:
         return clear
-    edge_starts, edge_ends, edge_body = _stack_polygons(polygons)
-    touch = segments_touch(starts[:, None, :], ends[:, None, :], edge_starts[None], edge_ends[None])
-    touch &= edge_body[None, :] != ignore[:, None]
-    clear &= ~touch.any(axis=1)
-    for points in (starts, ends):
-        pairs = containing_bodies(points, polygons)
-        pairs = pairs[pairs[:, 1] != ignore[pairs[:, 0]]]
-        clear[pairs[:, 0]] = False
+    n_bodies = len(polygons)
+    boxes = np.concatenate(
+        [
+            bounding_boxes(polygons),
+            np.concatenate([np.minimum(starts, ends), np.maximum(starts, ends)], axis=1),
+        ]
+    )
+    pairs = overlapping_box_pairs(boxes, margin=0.5 * float(needed.max()))
+    pairs = pairs[(pairs[:, 0] < n_bodies) & (pairs[:, 1] >= n_bodies)]
+    segment, body = pairs[:, 1] - n_bodies, pairs[:, 0]
+    keep = body != ignore[segment]
+    segment, body = segment[keep], body[keep]
+    distance = segment_body_distances(starts, ends, polygons, np.stack([segment, body], axis=1))
+    close = distance <= needed[segment]
+    clear[segment[close]] = False
     return clear
 
 
 def segment_body_distances(
-    starts: np.ndarray, ends: np.ndarray, polygons: Sequence[np.ndarray]
+    starts: np.ndarray, ends: np.ndarray, polygons: Sequence[np.ndarray], pairs: np.ndarray
 ) -> np.ndarray:
-    """Euclidean distance from each segment to each body, metres; 0 where they meet.
+    """Euclidean distance from segments to bodies for (segment, body) index pairs, metres.
 
     Args:
         starts, ends: (c, 2) segment end points, metres.
-        polygons: B CCW bodies (see :func:`normalise_polygon`), metres.
+        polygons: CCW bodies (see :func:`normalise_polygon`), metres.
+        pairs: (P, 2) ``(segment, body)`` indices.
 
     Returns:
-        (c, B) distances: 0 when the segment touches a body's edge or lies inside it.
+        (P,) distances: 0 when the segment touches the body's edge or lies inside it.
     """
-    starts = np.asarray(starts, dtype=float).reshape(-1, 2)
-    ends = np.asarray(ends, dtype=float).reshape(-1, 2)
-    if not polygons or len(starts) == 0:
-        return np.full((len(starts), len(polygons)), np.inf)
-    edge_starts, edge_ends, edge_body = _stack_polygons(polygons)
-    s0, s1 = starts[:, None, :], ends[:, None, :]
-    e0, e1 = edge_starts[None], edge_ends[None]
-    # Two segments that do not meet are closest at an end point of one of them.
-    gap = np.minimum(
-        np.minimum(
-            closest_points_on_segments(s0, e0, e1)[0], closest_points_on_segments(s1, e0, e1)[0]
-        ),
-        np.minimum(
-            closest_points_on_segments(e0, s0, s1)[0], closest_points_on_segments(e1, s0, s1)[0]
-        ),
+    pairs = np.asarray(pairs, dtype=int).reshape(-1, 2)
+    if len(pairs) == 0:
+        return np.zeros(0)
+    # A segment is the two-vertex polygon start -> end -> start (its edges coincide, so it
+    # contains no point), and the polygon distance measures it as it is.
+    segments = [np.array([a, b]) for a, b in zip(starts, ends, strict=True)]
+    return polygon_pair_distances(
+        [*polygons, *segments], np.stack([pairs[:, 1], len(polygons) + pairs[:, 0]], axis=1)
     )
-    gap[segments_touch(s0, s1, e0, e1)] = 0.0
-    first_edge = np.flatnonzero(np.r_[True, edge_body[1:] != edge_body[:-1]])
-    distance = np.minimum.reduceat(gap, first_edge, axis=1)
-    inside = containing_bodies(starts, polygons)
-    distance[inside[:, 0], inside[:, 1]] = 0.0
-    return distance
 
 
 def _stack_polygons(polygons: Sequence[np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

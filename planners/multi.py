@@ -48,7 +48,6 @@ from panelnav.planners.geometry import (
     nearest_points_on_panels,
     normalise_polygons,
     polygon_pair_distances,
-    segment_body_distances,
     segments_clear_of_bodies,
     signed_area,
     vertex_means,
@@ -118,6 +117,8 @@ class _Snapshot:
     """(m, 2) moving obstacles' velocities, m/s (zero when the snapshot has none)."""
     robot_velocities: np.ndarray
     """(n, 2) robots' current velocities, m/s (zero when the snapshot has none)."""
+    robot_corners: tuple[np.ndarray, ...]
+    """Each robot's body, validated and counter-clockwise (:func:`normalise_polygons`)."""
 
 
 def _read_snapshot(
@@ -176,6 +177,7 @@ def _read_snapshot(
         mover_centres,
         velocities,
         robot_velocities,
+        tuple(normalise_polygons(polygons, "snapshot.robot_polygons")),
     )
 
 
@@ -410,7 +412,7 @@ class PanelMethodPlanner:
         body_robot = [-1] * len(bodies)
         is_body = np.flatnonzero(snap.active | (snap.arrived & cfg.arrived_as_obstacles))
         robot_body = np.full(len(snap.positions), -1)
-        corners = normalise_polygons(snap.robot_polygons[is_body], "snapshot.robot_polygons")
+        corners = [snap.robot_corners[i] for i in is_body]
         # One (r, k, 2) array: every robot polygon has the same vertex count k.
         k = snap.robot_polygons.shape[1]
         stacked = np.array(corners, dtype=float).reshape(len(corners), k, 2)
@@ -778,16 +780,16 @@ class PanelMethodPlanner:
         period.
         """
         rows = np.flatnonzero(robots)
-        robots_now = normalise_polygons(snap.robot_polygons, "snapshot.robot_polygons")
-        bodies = [*snap.obstacles, *robots_now]
-        n_obstacles = len(snap.obstacles)
-        distance = segment_body_distances(snap.positions[rows], snap.goals[rows], bodies)
-        distance[np.arange(len(rows)), n_obstacles + rows] = np.inf
         radius = 0.5 * np.hypot(snap.sizes[rows, 0], snap.sizes[rows, 1])
         travel = (snap.max_speeds[rows] + snap.max_speeds.max()) * snap.dt
-        needed = radius + self.config.final_approach_margin_m + travel
         clear = np.zeros(len(snap.positions), dtype=bool)
-        clear[rows] = np.all(distance > needed[:, None], axis=1)
+        clear[rows] = segments_clear_of_bodies(
+            snap.positions[rows],
+            snap.goals[rows],
+            [*snap.obstacles, *snap.robot_corners],
+            len(snap.obstacles) + rows,
+            radius + self.config.final_approach_margin_m + travel,
+        )
         return clear
 
     def _wall_limited_field(

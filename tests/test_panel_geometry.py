@@ -21,6 +21,7 @@ from panelnav.planners.geometry import (
     polygon_pair_distances,
     polygon_panels,
     segment_body_distances,
+    segments_clear_of_bodies,
     signed_area,
     split_segments,
     union_boundary_panels,
@@ -321,7 +322,8 @@ def test_grow_close_bodies_grows_only_near_touching_pairs() -> None:
 def test_segment_body_distances_match_dense_sampling(bodies, ends) -> None:
     bodies = normalise_polygons(bodies)
     start, end = np.array(ends[:2]), np.array(ends[2:])
-    distance = segment_body_distances(start[None], end[None], bodies)[0]
+    pairs = np.stack([np.zeros(len(bodies), int), np.arange(len(bodies))], axis=1)
+    distance = segment_body_distances(start[None], end[None], bodies, pairs)
     samples = start + np.linspace(0.0, 1.0, 4001)[:, None] * (end - start)
     spacing = np.hypot(*(end - start)) / 4000
     for body, found in zip(bodies, distance, strict=True):
@@ -338,6 +340,26 @@ def test_segment_body_distances_match_dense_sampling(bodies, ends) -> None:
         assert sampled - 0.5 * spacing - 1e-9 <= found <= sampled + 1e-9
 
 
+@settings(max_examples=40, deadline=None)
+@given(
+    bodies=st.lists(convex_polygons(), min_size=1, max_size=4),
+    ends=st.lists(st.floats(-4, 4), min_size=12, max_size=12),
+    clearance=st.floats(0.0, 1.0),
+)
+def test_clear_segments_agree_with_every_distance(bodies, ends, clearance) -> None:
+    # The bounding-box prefilter drops no body that comes within the clearance.
+    bodies = normalise_polygons(bodies)
+    points = np.array(ends).reshape(6, 2)
+    starts, stops = points[:3], points[3:]
+    ignore = np.array([-1, 0, len(bodies) - 1])
+    pairs = np.array([(i, j) for i in range(3) for j in range(len(bodies))])
+    distance = segment_body_distances(starts, stops, bodies, pairs).reshape(3, len(bodies))
+    distance[[1, 2], ignore[1:]] = np.inf
+    expected = np.all(distance > clearance, axis=1)
+    found = segments_clear_of_bodies(starts, stops, bodies, ignore, clearance)
+    np.testing.assert_array_equal(found, expected)
+
+
 def _closest(points: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     t = np.clip((points - a) @ (b - a) / max(float((b - a) @ (b - a)), 1e-300), 0.0, 1.0)
     return a + t[:, None] * (b - a)
@@ -347,7 +369,8 @@ def test_segment_body_distances_cases() -> None:
     unit = square(0, 0, 1)
     starts = np.array([[-3.0, 2.0], [-3.0, 0.0], [-0.5, 0.0], [3.0, 3.0]])
     ends = np.array([[3.0, 2.0], [3.0, 0.0], [0.5, 0.0], [3.0, 3.0]])
-    distance = segment_body_distances(starts, ends, [unit, square(5, 0, 0.5)])
+    pairs = np.array([(i, j) for i in range(4) for j in range(2)])
+    distance = segment_body_distances(starts, ends, [unit, square(5, 0, 0.5)], pairs).reshape(4, 2)
     # Passing 1 m above; through it; inside it; a point at a corner's diagonal.
     np.testing.assert_allclose(distance[:, 0], [1.0, 0.0, 0.0, 2.0 * math.sqrt(2.0)])
     expected = [math.hypot(1.5, 1.5), 1.5, 4.0, math.hypot(1.5, 2.5)]

@@ -603,6 +603,10 @@ def test_segments_clear_of_bodies() -> None:
     clear = segments_clear_of_bodies(starts, ends, [square], ignore)
     # Through it; beside it; through it but it is the ignored body; ending inside it.
     np.testing.assert_array_equal(clear, [False, True, True, False])
+    # The one beside it passes 0.5 m from it.
+    wide = segments_clear_of_bodies(starts, ends, [square], ignore, np.array([0, 0.6, 0, 0]))
+    np.testing.assert_array_equal(wide, [False, False, True, False])
+    assert segments_clear_of_bodies(starts[1:2], ends[1:2], [square], ignore[1:2], 0.49)[0]
 
 
 def test_arena_walls_limit_the_approach_instead_of_enclosing_the_field() -> None:
