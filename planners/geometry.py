@@ -719,10 +719,6 @@ def closest_points_on_segments(
     return np.linalg.norm(points - closest, axis=-1), closest
 
 
-def _point_segment_distance(points: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> np.ndarray:
-    return closest_points_on_segments(points, starts, ends)[0]
-
-
 def _points_in_listed_polygons(
     points: np.ndarray,
     body: np.ndarray,
@@ -760,8 +756,8 @@ def polygon_pair_distances(polygons: Sequence[np.ndarray], pairs: np.ndarray) ->
     edge_a, edge_b = _edge_pair_table(counts, offsets, pairs)
     owner = np.repeat(np.arange(len(pairs)), counts[pairs[:, 0]] * counts[pairs[:, 1]])
     distance = np.minimum(
-        _point_segment_distance(starts[edge_a], starts[edge_b], ends[edge_b]),
-        _point_segment_distance(starts[edge_b], starts[edge_a], ends[edge_a]),
+        closest_points_on_segments(starts[edge_a], starts[edge_b], ends[edge_b])[0],
+        closest_points_on_segments(starts[edge_b], starts[edge_a], ends[edge_a])[0],
     )
     touching = segments_touch(starts[edge_a], ends[edge_a], starts[edge_b], ends[edge_b])
     distance = np.where(touching, 0.0, distance)
@@ -1158,6 +1154,36 @@ def nearest_points_on_panels(points: object, panels: PanelArrays) -> np.ndarray:
     distance, closest = closest_points_on_segments(pts[:, None, :], panels.starts, panels.ends)
     best = np.argmin(distance, axis=1)
     return closest[np.arange(len(pts)), best]
+
+
+def region_gaps(
+    positions: np.ndarray, regions: Sequence[np.ndarray]
+) -> tuple[np.ndarray, np.ndarray]:
+    """Distance from points to regions and the unit direction away from each.
+
+    Args:
+        positions: (c, 2) points, metres.
+        regions: R CCW polygons, metres.
+
+    Returns:
+        ``(gap (c, R), away (c, R, 2))``: the distance to each region's boundary (0 inside it)
+        and the unit vector from its nearest boundary point to the point (0 inside it).
+    """
+    gap = np.zeros((len(positions), len(regions)))
+    away = np.zeros((len(positions), len(regions), 2))
+    rows = np.arange(len(positions))
+    for index, region in enumerate(regions):
+        edges, closest = closest_points_on_segments(
+            positions[:, None, :], region[None], np.roll(region, -1, axis=0)[None]
+        )
+        nearest = np.argmin(edges, axis=1)
+        gap[:, index] = edges[rows, nearest]
+        offset = positions - closest[rows, nearest]
+        away[:, index] = offset / np.maximum(gap[:, index], 1e-300)[:, None]
+    inside = containing_bodies(positions, regions)
+    gap[inside[:, 0], inside[:, 1]] = 0.0
+    away[inside[:, 0], inside[:, 1]] = 0.0
+    return gap, away
 
 
 def concatenate_panels(parts: Sequence[PanelArrays]) -> PanelArrays:

@@ -48,6 +48,7 @@ from panelnav.planners.geometry import (
     nearest_points_on_panels,
     normalise_polygons,
     polygon_pair_distances,
+    region_gaps,
     segments_clear_of_bodies,
     signed_area,
     vertex_means,
@@ -119,6 +120,11 @@ class _Snapshot:
     """(n, 2) robots' current velocities, m/s (zero when the snapshot has none)."""
     robot_corners: tuple[np.ndarray, ...]
     """Each robot's body, validated and counter-clockwise (:func:`normalise_polygons`)."""
+
+    @property
+    def movers_travelling(self) -> np.ndarray:
+        """(m,) bool: which moving obstacles are moving now (the others stand still)."""
+        return np.hypot(self.mover_velocities[:, 0], self.mover_velocities[:, 1]) > 0.0
 
 
 def _read_snapshot(
@@ -280,34 +286,6 @@ def wall_limited_velocities(
         towards = sign * out[:, axis]
         out[:, axis] = np.where(towards > allowed, sign * allowed, out[:, axis])
     return out
-
-
-def region_gaps(positions: np.ndarray, regions: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-    """Distance from points to regions and the unit direction away from each.
-
-    Args:
-        positions: (c, 2) points, metres.
-        regions: R CCW polygons, metres.
-
-    Returns:
-        ``(gap (c, R), away (c, R, 2))``: the distance to each region's boundary (0 inside it)
-        and the unit vector from its nearest boundary point to the point (0 inside it).
-    """
-    gap = np.zeros((len(positions), len(regions)))
-    away = np.zeros((len(positions), len(regions), 2))
-    rows = np.arange(len(positions))
-    for index, region in enumerate(regions):
-        edges, closest = closest_points_on_segments(
-            positions[:, None, :], region[None], np.roll(region, -1, axis=0)[None]
-        )
-        nearest = np.argmin(edges, axis=1)
-        gap[:, index] = edges[rows, nearest]
-        offset = positions - closest[rows, nearest]
-        away[:, index] = offset / np.maximum(gap[:, index], 1e-300)[:, None]
-    inside = containing_bodies(positions, regions)
-    gap[inside[:, 0], inside[:, 1]] = 0.0
-    away[inside[:, 0], inside[:, 1]] = 0.0
-    return gap, away
 
 
 def approach_limited_velocities(
@@ -608,7 +586,7 @@ class PanelMethodPlanner:
             held &= ~dodged
             final &= ~dodged
             others = snap.active & ~dodged & ~snapped
-            travelling = np.hypot(*snap.mover_velocities.T) > 0.0
+            travelling = snap.movers_travelling
             if np.any(others) and np.any(travelling):
                 regions = self._mover_regions(snap)
                 velocities[others] = approach_limited_velocities(
@@ -858,9 +836,8 @@ class PanelMethodPlanner:
         gap, away = region_gaps(snap.positions[robots], movers)
         approach = -np.einsum("ij,imj->im", snap.robot_velocities[robots], away)
         allowed = snap.max_speeds[robots, None] * gap / self.config.mover_taper_m
-        travelling = np.hypot(*snap.mover_velocities.T) > 0.0
         entering = (gap < self.config.mover_taper_m) & (approach > allowed + 1e-9)
-        entering &= travelling[None, :]
+        entering &= snap.movers_travelling[None, :]
         pairs = np.argwhere((gap == 0.0) | entering)
         if len(pairs) == 0:
             return dodged, directions

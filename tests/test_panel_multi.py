@@ -655,7 +655,8 @@ def test_approach_to_a_moving_obstacles_path_is_limited_near_it() -> None:
     np.testing.assert_allclose(out[0], [0.1, -0.2 / 3])
     np.testing.assert_allclose(out[1], [0.0, -0.4 / 3])
     np.testing.assert_allclose(out[2:], velocities[2:])
-    assert approach_limited_velocities(velocities, positions, [], np.ones(5), 0.15) is not None
+    unlimited = approach_limited_velocities(velocities, positions, [], np.ones(5), 0.15)
+    np.testing.assert_array_equal(unlimited, velocities)
 
 
 def test_a_dodge_is_marked_urgent_for_the_tracker() -> None:
