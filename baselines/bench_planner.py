@@ -45,6 +45,7 @@ from typing import Any  # noqa: E402
 import numpy as np  # noqa: E402
 
 from panelnav.envs.snapshot import WorldSnapshot, rectangle_corners  # noqa: E402
+from panelnav.planners import kernels  # noqa: E402
 from panelnav.planners.memory import retain_freed_memory  # noqa: E402
 from panelnav.planners.multi import (  # noqa: E402
     FieldBatch,
@@ -92,6 +93,9 @@ class Args:
     clock: str = "wall"
     """``"wall"``: elapsed time; ``"cpu"``: this process's CPU time (less sensitive to other
     load on the machine, since BLAS runs on one thread)."""
+    compiled_kernels: bool = True
+    """Use the compiled influence kernels (:mod:`~panelnav.planners.kernels`) when numba is
+    installed; ``--numpy-kernels`` times the numpy forms instead."""
     retain_memory: bool = True
     """Keep freed heap memory for reuse (:func:`~panelnav.planners.memory.retain_freed_memory`)
     for every solver timed; ``--default-malloc`` leaves the C library's defaults."""
@@ -125,6 +129,11 @@ def parse_args(argv: list[str] | None = None) -> Args:
         action="store_true",
         help="leave glibc's allocator settings (large temporaries then page-fault every cycle)",
     )
+    parser.add_argument(
+        "--numpy-kernels",
+        action="store_true",
+        help="evaluate panel influences with numpy even when numba is installed",
+    )
     ns = parser.parse_args(argv)
     return Args(
         sizes=ns.sizes,
@@ -138,6 +147,7 @@ def parse_args(argv: list[str] | None = None) -> Args:
         goal_neighbours=ns.goal_neighbours,
         seed=ns.seed,
         clock=ns.clock,
+        compiled_kernels=not ns.numpy_kernels,
         retain_memory=not ns.default_malloc,
     )
 
@@ -302,6 +312,13 @@ def _thread_note() -> str:
     return "BLAS threads: OPENBLAS/OMP/MKL_NUM_THREADS=1 set before importing numpy"
 
 
+def _kernel_note() -> str:
+    if kernels.ENABLED:
+        return f"compiled (numba {kernels.numba.__version__})"
+    reason = "--numpy-kernels" if kernels.AVAILABLE else "numba is not installed"
+    return f"numpy ({reason})"
+
+
 def main(argv: list[str] | None = None) -> None:
     args = parse_args(argv)
     exact = PanelMethodPlanner(PanelConfig.robust(solver="block"))
@@ -314,6 +331,8 @@ def main(argv: list[str] | None = None) -> None:
         )
     )
     print(_thread_note())
+    kernels.ENABLED = kernels.ENABLED and args.compiled_kernels
+    print(f"panel influence kernels: {_kernel_note()}")
     if args.retain_memory and retain_freed_memory():
         print(
             "allocator: freed memory kept for reuse (glibc mallopt: mmap threshold 32 MiB, "

@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from panelnav.planners import kernels
 from panelnav.planners.fields import (
     FieldBatch,
     FieldProblem,
@@ -502,6 +503,8 @@ def _log_ratio_and_angle(points: np.ndarray, panels: PanelArrays) -> tuple[np.nd
     :func:`~panelnav.planners.panel.subtended_angle` (points on a panel get ``β = +π``),
     evaluated in place on runs of points whose work arrays stay in cache.
     """
+    if kernels.ENABLED:
+        return kernels.log_ratio_and_angle(points, panels.starts, panels.ends)
     n, m = len(points), panels.count
     log_ratio, beta = np.empty((n, m)), np.empty((n, m))
     step = max(1, _INFLUENCE_CHUNK // max(m, 1))

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg
 
+from panelnav.planners import kernels
 from panelnav.planners.geometry import (
     PanelArrays,
     as_point,
@@ -228,6 +229,11 @@ def influence_matrices(starts: np.ndarray, ends: np.ndarray) -> np.ndarray:
     b, m = length.shape
     out = np.empty((b, m, m), dtype=length.dtype)
     if b * m == 0:
+        return out
+    if kernels.ENABLED:
+        kernels.influence_entries(mid, normals, starts, ends, out)
+        own = np.arange(m)
+        out[:, own, own] = 0.5
         return out
     # A chunk is a run of whole matrices when they are small, else a run of rows of one.
     if m * m >= _INFLUENCE_CHUNK:

@@ -1,0 +1,204 @@
+"""Compiled panel-influence kernels, used when numba is installed (the ``fast`` extra).
+
+The planner's two hottest loops evaluate, for every control point against every panel, the
+log distance ratio ``ln(r1/r2)`` and the subtended angle ``β`` of a constant-strength source
+panel (spec §1). In numpy that is about twenty elementwise passes plus one ``log`` and one
+``atan2`` per entry; compiled, the entry stays in registers, and far panels (which subtend a
+small angle and see almost equal end distances) skip ``atan2`` and ``log``:
+
+- ``β = atan(z)`` with ``z = ηL / ((p - A)·(p - B))``; for ``(p - A)·(p - B) > 8 |ηL|`` the
+  odd series of ``atan`` to ``z¹⁷`` is used, whose first omitted term is below ``8⁻¹⁸/19`` of
+  the value (under a thousandth of a rounding unit);
+- ``ln(r1²/r2²) = 2 atanh(y)`` with ``y = (r1² - r2²)/(r1² + r2²) = L (2ξ - L)/(r1² + r2²)``;
+  for ``|y| < 1/8`` the series of ``atanh`` to ``y¹⁷``, with the same bound. Writing
+  ``r1² - r2²`` as ``L (2ξ - L)`` also avoids the cancellation of the plain difference.
+
+Both agree with the numpy forms to a few rounding units (the tests hold them to 1e-13 of the
+largest entry). Everything is computed in float64 and stored in the dtype of ``out``. Points
+on a panel (``η = 0`` between its ends) get the outside limit ``β = +π``, as in numpy.
+
+:data:`ENABLED` says whether callers use these kernels; it is True when numba imports and the
+environment variable ``PANELNAV_NUMPY_KERNELS`` is unset or ``0``. Setting it to ``1`` (or
+assigning ``kernels.ENABLED = False``) selects the numpy forms, for comparison.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+
+import numpy as np
+
+try:
+    import numba
+except ImportError:  # pragma: no cover - exercised where numba is not installed
+    numba = None
+
+AVAILABLE = numba is not None
+"""Whether numba could be imported."""
+
+ENABLED = AVAILABLE and os.environ.get("PANELNAV_NUMPY_KERNELS", "0") in ("", "0")
+"""Whether :mod:`panelnav.planners` uses the compiled kernels (process-wide)."""
+
+FAR_ANGLE = 0.125
+"""|tan β| below which the angle comes from its series (see the module docstring)."""
+
+FAR_RATIO = 0.125
+"""|(r1² - r2²)/(r1² + r2²)| below which ``ln(r1²/r2²)`` comes from its series."""
+
+
+_ODD_SERIES = tuple(1.0 / k for k in range(17, 0, -2))
+"""``1/17, 1/15, ..., 1``: the coefficients of the series in :func:`_odd_series`, by Horner."""
+
+
+def _odd_series(z: float, sign: float) -> float:
+    """``z - z³/3 + z⁵/5 - ...`` (sign -1: atan) or ``z + z³/3 + ...`` (sign +1: atanh), to
+    ``z¹⁷``."""
+    s = sign * z * z
+    total = 0.0
+    for coefficient in _ODD_SERIES:
+        total = total * s + coefficient
+    return z * total
+
+
+def _log_ratio_angle(
+    px: float, py: float, ax: float, ay: float, tx: float, ty: float, length: float
+) -> tuple[float, float]:
+    """``(ln(r1²/r2²), β)`` of the panel from ``A`` along unit tangent ``t`` of ``length`` at
+    point ``p`` (metres)."""
+    rx = px - ax
+    ry = py - ay
+    xi = rx * tx + ry * ty
+    eta = rx * ty - ry * tx  # (p - A)·n, n = (t_y, -t_x)
+    eta_sq = eta * eta
+    shifted = xi - length
+    # ηL and (p - A)·(p - B) in the panel frame, whose (t, n) axes are left-handed.
+    across = eta * length
+    along = xi * shifted + eta_sq
+    if along > abs(across) / FAR_ANGLE:
+        beta = _odd_series(across / along, -1.0)
+    elif across == 0.0 and along < 0.0:
+        beta = math.pi
+    else:
+        beta = math.atan2(across, along)
+    start_sq = xi * xi + eta_sq
+    end_sq = shifted * shifted + eta_sq
+    y = length * (xi + xi - length) / (start_sq + end_sq)
+    if abs(y) < FAR_RATIO:
+        log_ratio = 2.0 * _odd_series(y, 1.0)
+    else:
+        log_ratio = math.log(start_sq / end_sq)
+    return log_ratio, beta
+
+
+def _influence_batch(
+    px: np.ndarray,
+    py: np.ndarray,
+    nx: np.ndarray,
+    ny: np.ndarray,
+    ax: np.ndarray,
+    ay: np.ndarray,
+    tx: np.ndarray,
+    ty: np.ndarray,
+    length: np.ndarray,
+    out: np.ndarray,
+) -> None:
+    """``out[b, i, j] = J_ij`` of batch ``b`` (spec §1: ``(1/2π) [ln(r1/r2) t_j·n_i + β
+    n_j·n_i]``): targets ``(p, n)`` (B, T), sources ``(A, t, L)`` (B, S)."""
+    inv_4pi = 1.0 / (4.0 * math.pi)
+    inv_2pi = 1.0 / (2.0 * math.pi)
+    for b in range(out.shape[0]):
+        for i in range(out.shape[1]):
+            pxi, pyi, nxi, nyi = px[b, i], py[b, i], nx[b, i], ny[b, i]
+            for j in range(out.shape[2]):
+                txj, tyj = tx[b, j], ty[b, j]
+                log_ratio, beta = _log_ratio_angle(
+                    pxi, pyi, ax[b, j], ay[b, j], txj, tyj, length[b, j]
+                )
+                out[b, i, j] = (nxi * txj + nyi * tyj) * (log_ratio * inv_4pi) + (
+                    nxi * tyj - nyi * txj
+                ) * (beta * inv_2pi)
+
+
+def _log_ratio_angle_rows(
+    px: np.ndarray,
+    py: np.ndarray,
+    ax: np.ndarray,
+    ay: np.ndarray,
+    tx: np.ndarray,
+    ty: np.ndarray,
+    length: np.ndarray,
+    log_ratio: np.ndarray,
+    beta: np.ndarray,
+) -> None:
+    """``ln(r1/r2)`` and ``β`` of every panel (m,) at every point (n,), into (n, m) arrays."""
+    for i in range(log_ratio.shape[0]):
+        for j in range(log_ratio.shape[1]):
+            lr, angle = _log_ratio_angle(px[i], py[i], ax[j], ay[j], tx[j], ty[j], length[j])
+            log_ratio[i, j] = 0.5 * lr
+            beta[i, j] = angle
+
+
+if AVAILABLE:
+    _options = {"fastmath": {"contract"}, "error_model": "numpy", "cache": True, "nogil": True}
+    _odd_series = numba.njit(inline="always", **_options)(_odd_series)
+    _log_ratio_angle = numba.njit(inline="always", **_options)(_log_ratio_angle)
+    _influence_batch = numba.njit(**_options)(_influence_batch)
+    _log_ratio_angle_rows = numba.njit(**_options)(_log_ratio_angle_rows)
+
+
+def _source_terms(starts: np.ndarray, ends: np.ndarray) -> tuple[np.ndarray, ...]:
+    """float64 ``(A_x, A_y, t_x, t_y, L)`` of panels (..., 2)."""
+    starts = np.asarray(starts, dtype=np.float64)
+    delta = np.asarray(ends, dtype=np.float64) - starts
+    length = np.hypot(delta[..., 0], delta[..., 1])
+    return starts[..., 0], starts[..., 1], delta[..., 0] / length, delta[..., 1] / length, length
+
+
+def influence_entries(
+    points: np.ndarray, normals: np.ndarray, starts: np.ndarray, ends: np.ndarray, out: np.ndarray
+) -> np.ndarray:
+    """Entries of ``J`` of control points against panels, batched, into ``out``.
+
+    Args:
+        points: (B, T, 2) control points, metres.
+        normals: (B, T, 2) their unit normals.
+        starts: (B, S, 2) panel starts, metres.
+        ends: (B, S, 2) panel ends, metres (no zero-length panels).
+        out: (B, T, S) float64 or float32 output, any strides; a point on a panel gets
+            ``β = +π`` (callers set a set's own diagonal to 1/2).
+
+    Returns:
+        ``out``.
+    """
+    if out.size == 0:
+        return out
+    points = np.asarray(points, dtype=np.float64)
+    normals = np.asarray(normals, dtype=np.float64)
+    ax, ay, tx, ty, length = _source_terms(starts, ends)
+    _influence_batch(
+        points[..., 0],
+        points[..., 1],
+        normals[..., 0],
+        normals[..., 1],
+        ax,
+        ay,
+        tx,
+        ty,
+        length,
+        out,
+    )
+    return out
+
+
+def log_ratio_and_angle(
+    points: np.ndarray, starts: np.ndarray, ends: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """(n, m) ``ln(r1/r2)`` and ``β`` (radians) of panels (m, 2) at points (n, 2), metres."""
+    points = np.asarray(points, dtype=np.float64)
+    ax, ay, tx, ty, length = _source_terms(starts, ends)
+    log_ratio = np.empty((len(points), len(ax)))
+    beta = np.empty_like(log_ratio)
+    if log_ratio.size:
+        _log_ratio_angle_rows(points[:, 0], points[:, 1], ax, ay, tx, ty, length, log_ratio, beta)
+    return log_ratio, beta

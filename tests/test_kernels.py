@@ -1,0 +1,133 @@
+"""The compiled influence kernels agree with the numpy closed forms (spec §1)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from panelnav.planners import kernels
+from panelnav.planners.field_solvers import _log_ratio_and_angle
+from panelnav.planners.geometry import panel_arrays
+from panelnav.planners.panel import (
+    influence_matrices,
+    log_distance_ratio,
+    panel_frame,
+    subtended_angle,
+)
+
+pytestmark = pytest.mark.skipif(not kernels.AVAILABLE, reason="numba is not installed")
+
+
+def _with_kernels(enabled: bool, function, *args):
+    saved = kernels.ENABLED
+    kernels.ENABLED = enabled
+    try:
+        return function(*args)
+    finally:
+        kernels.ENABLED = saved
+
+
+def _random_panels(rng: np.random.Generator, count: int, spread: float) -> tuple[np.ndarray, ...]:
+    """(1, count, 2) starts and ends: closed random quadrilaterals scattered over ``spread``
+    metres, sizes 0.05-0.5 m (panels near and far, long and short)."""
+    bodies = count // 4
+    centres = rng.uniform(-spread, spread, (bodies, 1, 2))
+    angles = np.sort(rng.uniform(0.0, 2.0 * math.pi, (bodies, 4)), axis=1)
+    radii = rng.uniform(0.05, 0.5, (bodies, 1))
+    corners = centres + radii[..., None] * np.stack([np.cos(angles), np.sin(angles)], axis=-1)
+    starts = corners.reshape(-1, 2)
+    ends = np.roll(corners, -1, axis=1).reshape(-1, 2)
+    return starts[None], ends[None]
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), spread=st.sampled_from([0.5, 3.0, 50.0]))
+def test_compiled_influence_matrix_matches_numpy(seed: int, spread: float) -> None:
+    starts, ends = _random_panels(np.random.default_rng(seed), 48, spread)
+    compiled = _with_kernels(True, influence_matrices, starts, ends)
+    reference = _with_kernels(False, influence_matrices, starts, ends)
+    assert compiled.dtype == reference.dtype == np.float64
+    np.testing.assert_allclose(compiled, reference, rtol=0.0, atol=1e-13)
+    assert np.all(np.diag(compiled[0]) == 0.5)
+
+
+def test_compiled_influence_batches_and_single_precision() -> None:
+    rng = np.random.default_rng(3)
+    pairs = [_random_panels(rng, 12, 1.0) for _ in range(5)]
+    starts = np.concatenate([s for s, _ in pairs])
+    ends = np.concatenate([e for _, e in pairs])
+    compiled = _with_kernels(True, influence_matrices, starts, ends)
+    reference = _with_kernels(False, influence_matrices, starts, ends)
+    np.testing.assert_allclose(compiled, reference, rtol=0.0, atol=1e-13)
+    single = _with_kernels(
+        True, influence_matrices, starts.astype(np.float32), ends.astype(np.float32)
+    )
+    assert single.dtype == np.float32
+    np.testing.assert_allclose(single, reference, rtol=0.0, atol=1e-5)
+
+
+def _closed_forms(points: np.ndarray, starts: np.ndarray, ends: np.ndarray):
+    xi, eta, length, _, _ = panel_frame(points[:, None], starts[None], ends[None])
+    return log_distance_ratio(xi, eta, length), subtended_angle(xi, eta, length)
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), scale=st.sampled_from([1e-3, 0.1, 1.0, 30.0, 1e3]))
+def test_compiled_log_ratio_and_angle_match_closed_forms(seed: int, scale: float) -> None:
+    """Points from a thousandth to a thousand panel lengths away, on both sides of the series'
+    switch-over (``|tan β| = 1/8`` and ``|y| = 1/8``)."""
+    rng = np.random.default_rng(seed)
+    starts = rng.uniform(-1.0, 1.0, (20, 2))
+    ends = starts + rng.uniform(-0.5, 0.5, (20, 2))
+    points = rng.uniform(-1.0, 1.0, (30, 2)) * scale
+    panels = panel_arrays(starts, ends, np.zeros(20, dtype=int))
+    log_ratio, beta = _with_kernels(True, _log_ratio_and_angle, points, panels)
+    ref_log, ref_beta = _closed_forms(points, starts, ends)
+    np.testing.assert_allclose(log_ratio, ref_log, rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(beta, ref_beta, rtol=1e-12, atol=1e-15)
+
+
+def test_series_switch_over_is_continuous() -> None:
+    """Along a ray from a panel's middle the angle and the log ratio pass from ``atan2`` and
+    ``log`` to their series with no step: each agrees with the closed forms to rounding."""
+    starts, ends = np.array([[0.0, 0.0]]), np.array([[1.0, 0.0]])
+    distances = np.geomspace(0.01, 100.0, 4001)
+    for direction in ((0.3, 1.0), (1.0, 0.05), (-1.0, -0.4)):
+        unit = np.array(direction) / np.hypot(*direction)
+        points = np.array([0.5, 0.0]) + distances[:, None] * unit
+        log_ratio, beta = kernels.log_ratio_and_angle(points, starts, ends)
+        ref_log, ref_beta = _closed_forms(points, starts, ends)
+        np.testing.assert_allclose(log_ratio, ref_log, rtol=1e-13, atol=1e-16)
+        np.testing.assert_allclose(beta, ref_beta, rtol=1e-13, atol=1e-16)
+
+
+def test_points_on_a_panel_get_the_outside_limit() -> None:
+    """On a panel (η = ±0 between its ends) β is +π, as the numpy forms give; on its line
+    beyond the ends β is 0; at a panel end the log ratio is infinite."""
+    starts, ends = np.array([[0.0, 0.0]]), np.array([[2.0, 0.0]])
+    points = np.array([[0.5, 0.0], [0.5, -0.0], [1.5, 0.0], [3.0, 0.0], [-1.0, 0.0], [2.0, 0.0]])
+    log_ratio, beta = kernels.log_ratio_and_angle(points, starts, ends)
+    assert beta[:3, 0].tolist() == [math.pi] * 3
+    assert beta[3:5, 0].tolist() == [0.0, 0.0]
+    assert np.isinf(log_ratio[5, 0])
+    np.testing.assert_allclose(
+        log_ratio[:5], _closed_forms(points[:5], starts, ends)[0], rtol=1e-14
+    )
+
+
+def test_numpy_forms_are_used_when_disabled(monkeypatch: pytest.MonkeyPatch) -> None:
+    def fail(*args, **kwargs):
+        raise AssertionError("compiled kernel called")
+
+    monkeypatch.setattr(kernels, "ENABLED", False)
+    monkeypatch.setattr(kernels, "influence_entries", fail)
+    monkeypatch.setattr(kernels, "log_ratio_and_angle", fail)
+    starts, ends = _random_panels(np.random.default_rng(0), 8, 1.0)
+    matrix = influence_matrices(starts, ends)
+    panels = panel_arrays(starts[0], ends[0], np.zeros(8, dtype=int))
+    log_ratio, _ = _log_ratio_and_angle(np.zeros((1, 2)) + 5.0, panels)
+    assert matrix.shape == (1, 8, 8) and log_ratio.shape == (1, 8)
