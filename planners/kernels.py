@@ -8,7 +8,7 @@ small angle and see almost equal end distances) skip ``atan2`` and ``log``:
 
 - ``β = atan(z)`` with ``z = ηL / ((p - A)·(p - B))``; for ``(p - A)·(p - B) > 8 |ηL|`` the
   odd series of ``atan`` to ``z¹⁷`` is used, whose first omitted term is below ``8⁻¹⁸/19`` of
-  the value (under a thousandth of a rounding unit);
+  the value (about a hundredth of a float64 rounding unit);
 - ``ln(r1²/r2²) = 2 atanh(y)`` with ``y = (r1² - r2²)/(r1² + r2²) = L (2ξ - L)/(r1² + r2²)``;
   for ``|y| < 1/8`` the series of ``atanh`` to ``y¹⁷``, with the same bound. Writing
   ``r1² - r2²`` as ``L (2ξ - L)`` also avoids the cancellation of the plain difference.

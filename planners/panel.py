@@ -172,6 +172,8 @@ def normal_influence(
     Returns:
         (..., m_t, m_s) matrix entries, dimensionless.
     """
+    if kernels.ENABLED:
+        return _compiled_normal_influence(midpoints, normals, starts, ends, diagonal)
     points = midpoints[..., :, None, :]
     xi, eta, length, tx, ty = panel_frame(points, starts[..., None, :, :], ends[..., None, :, :])
     if diagonal:
@@ -185,6 +187,32 @@ def normal_influence(
         m = matrix.shape[-1]
         matrix[..., np.arange(m), np.arange(m)] = 0.5
     return matrix
+
+
+def _compiled_normal_influence(
+    midpoints: np.ndarray,
+    normals: np.ndarray,
+    starts: np.ndarray,
+    ends: np.ndarray,
+    diagonal: bool,
+) -> np.ndarray:
+    """:func:`normal_influence` by :func:`~panelnav.planners.kernels.influence_entries`, the
+    leading axes broadcast and flattened into one batch axis."""
+    targets = np.broadcast_shapes(midpoints.shape[:-2], normals.shape[:-2])
+    batch = np.broadcast_shapes(targets, starts.shape[:-2], ends.shape[:-2])
+    m_t, m_s = midpoints.shape[-2], starts.shape[-2]
+
+    def flat(array: np.ndarray, rows: int) -> np.ndarray:
+        return np.broadcast_to(array, (*batch, rows, 2)).reshape(-1, rows, 2)
+
+    dtype = np.result_type(midpoints, normals, starts, ends)
+    out = np.empty((math.prod(batch), m_t, m_s), dtype if dtype.kind == "f" else np.float64)
+    kernels.influence_entries(
+        flat(midpoints, m_t), flat(normals, m_t), flat(starts, m_s), flat(ends, m_s), out
+    )
+    if diagonal:
+        out[:, np.arange(m_t), np.arange(m_t)] = 0.5
+    return out.reshape(*batch, m_t, m_s)
 
 
 def influence_matrix(panels: PanelArrays) -> np.ndarray:

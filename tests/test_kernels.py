@@ -15,6 +15,7 @@ from panelnav.planners.geometry import panel_arrays
 from panelnav.planners.panel import (
     influence_matrices,
     log_distance_ratio,
+    normal_influence,
     panel_frame,
     subtended_angle,
 )
@@ -131,3 +132,29 @@ def test_numpy_forms_are_used_when_disabled(monkeypatch: pytest.MonkeyPatch) -> 
     panels = panel_arrays(starts[0], ends[0], np.zeros(8, dtype=int))
     log_ratio, _ = _log_ratio_and_angle(np.zeros((1, 2)) + 5.0, panels)
     assert matrix.shape == (1, 8, 8) and log_ratio.shape == (1, 8)
+
+
+def test_compiled_normal_influence_broadcasts_like_numpy() -> None:
+    """Target and source sets with broadcast leading axes, with and without the diagonal."""
+    rng = np.random.default_rng(5)
+    normals = rng.standard_normal((3, 1, 6, 2))
+    normals /= np.linalg.norm(normals, axis=-1, keepdims=True)
+    cases = [
+        (rng.standard_normal((3, 1, 6, 2)), normals, rng.standard_normal((2, 9, 2)), False),
+        (rng.standard_normal((6, 2)), normals[0, 0], rng.standard_normal((9, 2)), False),
+    ]
+    starts, ends = _random_panels(rng, 8, 1.0)
+    own = 0.5 * (starts + ends)
+    tangents = (ends - starts) / np.linalg.norm(ends - starts, axis=-1, keepdims=True)
+    own_normals = np.stack([tangents[..., 1], -tangents[..., 0]], axis=-1)
+    for points, point_normals, sources, diagonal in cases:
+        source_ends = sources + 0.3 * rng.standard_normal(sources.shape)
+        args = (points, point_normals, sources, source_ends, diagonal)
+        compiled = _with_kernels(True, normal_influence, *args)
+        reference = _with_kernels(False, normal_influence, *args)
+        assert compiled.shape == reference.shape
+        np.testing.assert_allclose(compiled, reference, rtol=0.0, atol=1e-13)
+    args = (own, own_normals, starts, ends, True)
+    compiled = _with_kernels(True, normal_influence, *args)
+    np.testing.assert_allclose(compiled, _with_kernels(False, normal_influence, *args), atol=1e-13)
+    assert np.all(np.diagonal(compiled, axis1=-2, axis2=-1) == 0.5)
