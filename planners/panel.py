@@ -203,7 +203,7 @@ def _compiled_normal_influence(
     m_t, m_s = midpoints.shape[-2], starts.shape[-2]
 
     def flat(array: np.ndarray, rows: int) -> np.ndarray:
-        return np.broadcast_to(array, (*batch, rows, 2)).reshape(-1, rows, 2)
+        return np.broadcast_to(array, (*batch, rows, 2)).reshape(math.prod(batch), rows, 2)
 
     dtype = np.result_type(midpoints, normals, starts, ends)
     out = np.empty((math.prod(batch), m_t, m_s), dtype if dtype.kind == "f" else np.float64)

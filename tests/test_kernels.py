@@ -158,3 +158,11 @@ def test_compiled_normal_influence_broadcasts_like_numpy() -> None:
     compiled = _with_kernels(True, normal_influence, *args)
     np.testing.assert_allclose(compiled, _with_kernels(False, normal_influence, *args), atol=1e-13)
     assert np.all(np.diagonal(compiled, axis1=-2, axis2=-1) == 0.5)
+
+
+def test_compiled_normal_influence_of_empty_sets() -> None:
+    for m_t, m_s in ((0, 3), (3, 0), (0, 0)):
+        out = normal_influence(
+            np.zeros((2, m_t, 2)), np.ones((2, m_t, 2)), np.zeros((m_s, 2)), np.ones((m_s, 2))
+        )
+        assert out.shape == (2, m_t, m_s)
