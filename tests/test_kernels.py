@@ -9,9 +9,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from panelnav.baselines.bench_planner import random_layout
 from panelnav.planners import kernels
 from panelnav.planners.field_solvers import _log_ratio_and_angle
 from panelnav.planners.geometry import panel_arrays
+from panelnav.planners.multi import PanelConfig, PanelMethodPlanner
 from panelnav.planners.panel import (
     influence_matrices,
     log_distance_ratio,
@@ -166,3 +168,20 @@ def test_compiled_normal_influence_of_empty_sets() -> None:
             np.zeros((2, m_t, 2)), np.ones((2, m_t, 2)), np.zeros((m_s, 2)), np.ones((m_s, 2))
         )
         assert out.shape == (2, m_t, m_s)
+
+
+@pytest.mark.parametrize("solver", ["block", "naive"])
+def test_planner_cycle_is_the_same_with_either_kernels(solver: str) -> None:
+    """A whole planning cycle (30 robots among boxes) gives the same velocities and
+    diagnostics with the compiled and the numpy kernels."""
+    snapshot = random_layout(30, np.random.default_rng(7))
+    planner = PanelMethodPlanner(PanelConfig.robust(solver=solver))
+    compiled = _with_kernels(True, planner.plan, snapshot)
+    reference = _with_kernels(False, planner.plan, snapshot)
+    np.testing.assert_allclose(compiled.velocities, reference.velocities, rtol=0.0, atol=1e-10)
+    for name in ("a_max", "omega_ratio", "field_speed"):
+        np.testing.assert_allclose(
+            compiled.diagnostics[name], reference.diagnostics[name], rtol=1e-9
+        )
+    for name in ("held", "yielded", "converged"):
+        np.testing.assert_array_equal(compiled.diagnostics[name], reference.diagnostics[name])
