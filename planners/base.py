@@ -8,7 +8,7 @@ env actions.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any, Protocol, runtime_checkable
 
@@ -24,11 +24,16 @@ class PlanResult:
     per-robot values (planner specific, e.g. ``a_max`` for the panel method). ``urgent``
     (n,) bool marks evasive velocities that must be followed at once: a unicycle tracking one
     drives backwards rather than turning on the spot first (None: none are).
+    ``motion_limit`` is the limit the planner applied to its velocities, as a function of (n, 2)
+    world-frame velocities (m/s) returning them limited (e.g. no approach to a wall faster than
+    allowed near it); a robot that cannot follow its planned velocity exactly (a unicycle moves
+    along its heading) has its own motion limited by it (None: no limit).
     """
 
     velocities: np.ndarray
     diagnostics: Mapping[str, np.ndarray] = field(default_factory=dict)
     urgent: np.ndarray | None = None
+    motion_limit: Callable[[np.ndarray], np.ndarray] | None = None
 
 
 @runtime_checkable

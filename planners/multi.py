@@ -10,6 +10,7 @@ radians.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, replace
 from typing import Any
@@ -596,17 +597,18 @@ class PanelMethodPlanner:
                     v_max[others],
                     cfg.mover_taper_m,
                 )
+        motion_limit = None
         if snap.arena is not None:
-            radii = 0.5 * np.hypot(snap.sizes[:, 0], snap.sizes[:, 1])
-            velocities = wall_limited_velocities(
-                velocities,
-                snap.positions,
-                radii,
-                snap.arena,
-                v_max,
-                cfg.wall_buffer_m,
-                cfg.wall_taper_m,
+            motion_limit = functools.partial(
+                wall_limited_velocities,
+                positions=snap.positions,
+                radii=0.5 * np.hypot(snap.sizes[:, 0], snap.sizes[:, 1]),
+                arena=snap.arena,
+                max_speeds=v_max,
+                buffer_m=cfg.wall_buffer_m,
+                taper_m=cfg.wall_taper_m,
             )
+            velocities = motion_limit(velocities)
         velocities[~snap.active] = 0.0
         diagnostics = {
             "a_max": a_max,
@@ -627,7 +629,12 @@ class PanelMethodPlanner:
             "straight": straight,
             "final_approach": final,
         }
-        return PanelPlanResult(velocities=velocities, diagnostics=diagnostics, urgent=dodged)
+        return PanelPlanResult(
+            velocities=velocities,
+            diagnostics=diagnostics,
+            urgent=dodged,
+            motion_limit=motion_limit,
+        )
 
     def _passage_yield(
         self, snap: _Snapshot, cycle_problem: FieldProblem, u: np.ndarray, candidates: np.ndarray

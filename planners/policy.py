@@ -102,6 +102,7 @@ class PlannerPolicy:
                 world.max_turn_rates,
                 world.scenario.control_dt,
                 reversible=result.urgent,
+                motion_limit=result.motion_limit,
             )
             actions = commands / np.column_stack([world.max_speeds, world.max_turn_rates])
         actions = np.clip(actions, -1.0, 1.0).astype(np.float32)

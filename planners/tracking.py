@@ -18,11 +18,18 @@ reference stops (``v_r = 0``) the robot turns on the spot towards the next plann
 as it does when the planned direction is more than 90° off its heading; a robot allowed to
 reverse (an evasive move that cannot wait for the turn) instead tracks it backwards, as the
 same controller on the robot turned by π, whose forward speed is the robot's backward speed.
+
+A unicycle moves along its heading, not along the planned direction, so a limit the planner
+put on its velocities (say, no approach to a wall faster than allowed near it) can be broken by
+a robot still turning: given the plan's ``motion_limit``, the forward speed is scaled down until
+the motion along the heading passes it, and the reference of a robot so slowed restarts from
+the robot (it must not lunge after a reference that ran on without it).
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -49,6 +56,12 @@ class TrackerConfig:
     """A reference farther than this from the robot is moved back onto it, metres."""
     min_speed_fraction: float = 0.05
     """Planned speeds below this fraction of the robot's limit count as stopped."""
+    limit_slack_deg: float = 2.0
+    """A motion whose heading leans at most this many degrees more towards a limited zone than
+    the limit allows passes it. The tracker aligns a heading only asymptotically, so a robot at
+    the edge of the zone (a wall's buffer) leaning a hair towards it would creep along it
+    instead of driving on; with the slack it drifts in by at most about ``v sin(slack) / (v_r
+    k_θ)`` before it is parallel (millimetres)."""
 
     def __post_init__(self) -> None:
         for name in ("k_x", "k_y", "k_theta", "turn_in_place_gain", "resync_distance"):
@@ -58,6 +71,10 @@ class TrackerConfig:
         if not 0.0 <= self.min_speed_fraction < 1.0:
             raise ValueError(
                 f"min_speed_fraction: expected a number in [0, 1), got {self.min_speed_fraction!r}"
+            )
+        if not (isinstance(self.limit_slack_deg, int | float) and 0 <= self.limit_slack_deg < 90):
+            raise ValueError(
+                f"limit_slack_deg: expected a number in [0, 90), got {self.limit_slack_deg!r}"
             )
 
 
@@ -86,6 +103,7 @@ class UnicycleTracker:
         max_turn_rates: np.ndarray,
         dt: float,
         reversible: np.ndarray | None = None,
+        motion_limit: Callable[[np.ndarray], np.ndarray] | None = None,
     ) -> np.ndarray:
         """Forward speed and turn rate for every robot to track its planned velocity.
 
@@ -99,6 +117,10 @@ class UnicycleTracker:
             reversible: (n,) bool, robots that drive backwards when the planned direction is
                 more than 90° off their heading instead of turning on the spot first (None:
                 none).
+            motion_limit: the planner's limit on world-frame velocities (see
+                :class:`~panelnav.planners.base.PlanResult`); each robot's forward speed is
+                scaled down until the motion along its heading passes it, and the reference of
+                a robot so slowed restarts from the robot (None: no limit).
 
         Returns:
             (n, 2) commands ``(v, ω)`` in m/s and rad/s, within the limits.
@@ -138,7 +160,29 @@ class UnicycleTracker:
         misaligned = np.abs(e_theta) > 0.5 * np.pi
         v = np.where(moving & ~misaligned, v, 0.0)
         w = np.where(moving & ~misaligned, w, cfg.turn_in_place_gain * e_theta)
-        v = np.where(reverse, -v, v)
-        return np.column_stack(
-            [np.clip(v, -max_speeds, max_speeds), np.clip(w, -max_turn_rates, max_turn_rates)]
-        )
+        v = np.clip(np.where(reverse, -v, v), -max_speeds, max_speeds)
+        if motion_limit is not None:
+            # cos and sin are those of the tracked heading, turned by π for a reversing robot.
+            facing = np.where(reverse, -1.0, 1.0)[:, None] * np.column_stack([cos, sin])
+            slack = np.abs(v) * math.sin(math.radians(cfg.limit_slack_deg))
+            factors = _limit_factors(v[:, None] * facing, motion_limit, slack)
+            # A slowed robot must not chase a reference that ran on without it.
+            slowed = factors < 1.0
+            self.reference[slowed, :2] = positions[slowed]
+            v = v * factors
+        return np.column_stack([v, np.clip(w, -max_turn_rates, max_turn_rates)])
+
+
+def _limit_factors(
+    motion: np.ndarray, motion_limit: Callable[[np.ndarray], np.ndarray], slack: np.ndarray
+) -> np.ndarray:
+    """(n,) largest factors in [0, 1] by which the (n, 2) world-frame ``motion`` (m/s) passes
+    ``motion_limit``, which reduces components towards something (a motion along a heading
+    cannot change direction, only speed). A component within ``slack`` (n,) m/s of its limit
+    passes whole."""
+    limited = motion_limit(motion)
+    over = np.abs(limited) < np.abs(motion)
+    over &= np.abs(motion) > np.abs(limited) + slack[:, None]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratios = np.where(over, np.abs(limited) / np.abs(motion), 1.0)
+    return np.clip(ratios.min(axis=1), 0.0, 1.0)

@@ -641,6 +641,12 @@ def test_arena_walls_limit_the_approach_instead_of_enclosing_the_field() -> None
         cfg.wall_taper_m,
     )
     np.testing.assert_allclose(pushed, [[0.0, 0.1]])
+    # The plan hands the same limit on, for robots that move along a heading.
+    np.testing.assert_array_equal(limited.motion_limit(limited.velocities), limited.velocities)
+    np.testing.assert_allclose(
+        limited.motion_limit(np.array([[0.2, 0.1]])), [[allowed, 0.1]], rtol=0, atol=1e-12
+    )
+    assert free.motion_limit is None  # no arena, no limit
 
 
 def test_approach_to_a_moving_obstacles_path_is_limited_near_it() -> None:

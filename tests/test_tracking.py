@@ -20,6 +20,7 @@ def drive(
     reversible: bool = False,
     max_speed: float = 0.2,
     max_turn_rate: float = 1.0,
+    motion_limit=None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Unicycle kinematics under the tracker's commands; returns the final pose and commands."""
     pose = np.array(pose, dtype=float)
@@ -33,6 +34,7 @@ def drive(
             np.array([max_turn_rate]),
             DT,
             reversible=np.array([reversible]),
+            motion_limit=motion_limit,
         )[0]
         commands.append(command)
         v, w = command
@@ -77,3 +79,65 @@ def test_bad_tracker_settings_are_rejected() -> None:
         TrackerConfig(k_y=0.0)
     with pytest.raises(ValueError, match="min_speed_fraction"):
         TrackerConfig(min_speed_fraction=1.0)
+
+
+def _wall_at(y_wall: float, buffer: float, taper: float, radius: float = 0.125):
+    """The panel planner's wall limit for one wall along ``y = y_wall`` above the robot."""
+    from panelnav.planners.multi import wall_limited_velocities
+
+    def limit(velocities: np.ndarray, positions: np.ndarray) -> np.ndarray:
+        return wall_limited_velocities(
+            velocities,
+            positions,
+            np.full(len(positions), radius),
+            (-100.0, -100.0, 100.0, y_wall),
+            np.full(len(positions), 0.2),
+            buffer,
+            taper,
+        )
+
+    return limit
+
+
+def test_the_motion_along_the_heading_obeys_the_planners_wall_limit() -> None:
+    """A unicycle 35° off a planned direction along a wall, heading into it: without the limit
+    its enclosing disc drifts into the wall while it turns; with it, it approaches no faster
+    than the planner allows (at the buffer: not at all), turns, and then slides along."""
+    y_wall, buffer, taper, radius = 0.5, 0.03, 0.15, 0.125
+    wall = _wall_at(y_wall, buffer, taper, radius)
+    start = [0.0, y_wall - radius - buffer - 0.005, math.radians(35.0)]
+    for limited in (False, True):
+        tracker = UnicycleTracker()
+        pose = np.array(start)
+        closest = math.inf
+        for _ in range(80):
+            here = pose[None, :2].copy()
+            limit = (lambda v, here=here: wall(v, here)) if limited else None
+            pose, _ = drive(tracker, pose, [0.2, 0.0], steps=1, motion_limit=limit)
+            closest = min(closest, y_wall - radius - pose[1])
+        if limited:
+            # The slack lets it lean in by at most v sin(slack) / (v_r k_θ) (5.8 mm here).
+            cfg = TrackerConfig()
+            lean = 0.2 * math.sin(math.radians(cfg.limit_slack_deg)) / (0.2 * cfg.k_theta)
+            assert closest >= buffer - lean
+            assert abs(wrap_angle(pose[2])) < 0.1 and pose[0] > 0.5
+        else:
+            assert closest < 0.0  # the disc crossed the wall: the graze the limit prevents
+
+
+def test_a_reversing_robot_is_limited_along_its_backward_motion() -> None:
+    """Driving backwards towards the wall counts as approaching it."""
+    y_wall, buffer = 0.5, 0.03
+    wall = _wall_at(y_wall, buffer, 0.15)
+    pose = np.array([0.0, y_wall - 0.125 - buffer, -math.pi / 2])  # facing away, at the buffer
+    free, _ = drive(UnicycleTracker(), pose, [0.0, 0.2], steps=1, reversible=True)
+    held, commands = drive(
+        UnicycleTracker(),
+        pose,
+        [0.0, 0.2],
+        steps=1,
+        reversible=True,
+        motion_limit=lambda v: wall(v, pose[None, :2]),
+    )
+    assert free[1] > pose[1]
+    assert abs(commands[0, 0]) < 1e-12 and held[1] == pytest.approx(pose[1], abs=1e-12)
