@@ -321,6 +321,15 @@ def _kernel_note() -> str:
 
 def main(argv: list[str] | None = None) -> None:
     args = parse_args(argv)
+    enabled = kernels.ENABLED
+    kernels.ENABLED = enabled and args.compiled_kernels
+    try:
+        _run(args)
+    finally:
+        kernels.ENABLED = enabled
+
+
+def _run(args: Args) -> None:
     exact = PanelMethodPlanner(PanelConfig.robust(solver="block"))
     naive = PanelMethodPlanner(PanelConfig.robust(solver="naive"))
     local = PanelMethodPlanner(
@@ -331,7 +340,6 @@ def main(argv: list[str] | None = None) -> None:
         )
     )
     print(_thread_note())
-    kernels.ENABLED = kernels.ENABLED and args.compiled_kernels
     print(f"panel influence kernels: {_kernel_note()}")
     if args.retain_memory and retain_freed_memory():
         print(

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from panelnav.baselines import bench_planner
+from panelnav.planners import kernels
 from panelnav.planners.field_solvers import solve_fields_block
 from panelnav.planners.multi import PanelConfig, PanelMethodPlanner
 
@@ -55,6 +56,20 @@ def test_tiny_run_prints_every_column(capsys: pytest.CaptureFixture[str]) -> Non
     assert report is not None and 0 < int(report.group(1)) <= 24 and float(report.group(2)) < 2.0
     assert re.search(r"of which drive their robot\s+n=\s*\d+", out) is not None
     assert re.search(r"per error seed: 0: [\d.]+ deg, 3: [\d.]+ deg", out) is not None
+
+
+def test_numpy_kernels_are_timed_on_request_and_the_choice_is_undone(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    enabled = kernels.ENABLED
+    args = ["--sizes", "2", "--approx-sizes", "", "--repeats", "1", "--error-size", "5"]
+    bench_planner.main([*args, "--error-layouts", "1", "--numpy-kernels"])
+    out = capsys.readouterr().out
+    assert "panel influence kernels: numpy (" in out
+    assert kernels.ENABLED == enabled
+    bench_planner.main([*args, "--error-layouts", "1"])
+    expected = "compiled (numba" if kernels.AVAILABLE else "numpy (numba is not installed)"
+    assert f"panel influence kernels: {expected}" in capsys.readouterr().out
 
 
 def test_timed_runs_are_interleaved() -> None:

@@ -79,6 +79,9 @@ def test_bad_tracker_settings_are_rejected() -> None:
         TrackerConfig(k_y=0.0)
     with pytest.raises(ValueError, match="min_speed_fraction"):
         TrackerConfig(min_speed_fraction=1.0)
+    for bad in (-1.0, 90.0, float("nan"), "2"):
+        with pytest.raises(ValueError, match="limit_slack_deg"):
+            TrackerConfig(limit_slack_deg=bad)
 
 
 def _wall_at(y_wall: float, buffer: float, taper: float, radius: float = 0.125):
