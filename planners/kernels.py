@@ -147,12 +147,20 @@ if AVAILABLE:
     _log_ratio_angle_rows = numba.njit(**_options)(_log_ratio_angle_rows)
 
 
+def _components(array: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """C-contiguous, writable float64 x and y components of (..., 2) points: numba compiles
+    one signature per layout and write flag, so every call must present the same."""
+    array = np.asarray(array, dtype=np.float64)
+    return tuple(np.require(array[..., k], np.float64, ["C", "W"]) for k in (0, 1))
+
+
 def _source_terms(starts: np.ndarray, ends: np.ndarray) -> tuple[np.ndarray, ...]:
     """float64 ``(A_x, A_y, t_x, t_y, L)`` of panels (..., 2)."""
-    starts = np.asarray(starts, dtype=np.float64)
-    delta = np.asarray(ends, dtype=np.float64) - starts
-    length = np.hypot(delta[..., 0], delta[..., 1])
-    return starts[..., 0], starts[..., 1], delta[..., 0] / length, delta[..., 1] / length, length
+    ax, ay = _components(starts)
+    bx, by = _components(ends)
+    dx, dy = bx - ax, by - ay
+    length = np.hypot(dx, dy)
+    return ax, ay, dx / length, dy / length, length
 
 
 def influence_entries(
@@ -165,29 +173,18 @@ def influence_entries(
         normals: (B, T, 2) their unit normals.
         starts: (B, S, 2) panel starts, metres.
         ends: (B, S, 2) panel ends, metres (no zero-length panels).
-        out: (B, T, S) float64 or float32 output, any strides; a point on a panel gets
+        out: (B, T, S) C-contiguous float64 or float32 output; a point on a panel gets
             ``β = +π`` (callers set a set's own diagonal to 1/2).
 
     Returns:
         ``out``.
     """
+    if not out.flags.c_contiguous:
+        raise ValueError("out must be C-contiguous")
     if out.size == 0:
         return out
-    points = np.asarray(points, dtype=np.float64)
-    normals = np.asarray(normals, dtype=np.float64)
     ax, ay, tx, ty, length = _source_terms(starts, ends)
-    _influence_batch(
-        points[..., 0],
-        points[..., 1],
-        normals[..., 0],
-        normals[..., 1],
-        ax,
-        ay,
-        tx,
-        ty,
-        length,
-        out,
-    )
+    _influence_batch(*_components(points), *_components(normals), ax, ay, tx, ty, length, out)
     return out
 
 
@@ -195,10 +192,26 @@ def log_ratio_and_angle(
     points: np.ndarray, starts: np.ndarray, ends: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray]:
     """(n, m) ``ln(r1/r2)`` and ``β`` (radians) of panels (m, 2) at points (n, 2), metres."""
-    points = np.asarray(points, dtype=np.float64)
     ax, ay, tx, ty, length = _source_terms(starts, ends)
     log_ratio = np.empty((len(points), len(ax)))
     beta = np.empty_like(log_ratio)
     if log_ratio.size:
-        _log_ratio_angle_rows(points[:, 0], points[:, 1], ax, ay, tx, ty, length, log_ratio, beta)
+        _log_ratio_angle_rows(*_components(points), ax, ay, tx, ty, length, log_ratio, beta)
     return log_ratio, beta
+
+
+_warm = False
+
+
+def warm_up() -> None:
+    """Compile the kernels now (or load them from numba's cache), so that the first planning
+    cycle is not timed with it: about 3 s once per machine, then a fraction of a second per
+    process. Does nothing when the kernels are disabled or already loaded."""
+    global _warm
+    if _warm or not ENABLED:
+        return
+    starts = np.array([[[0.0, 0.0], [1.0, 0.0]]])
+    ends = np.array([[[1.0, 0.0], [1.0, 1.0]]])
+    influence_entries(0.5 * (starts + ends), np.ones((1, 2, 2)), starts, ends, np.empty((1, 2, 2)))
+    log_ratio_and_angle(np.ones((1, 2)), starts[0], ends[0])
+    _warm = True

@@ -19,6 +19,7 @@ import numpy as np
 import scipy.linalg
 import scipy.spatial
 
+from panelnav.planners import kernels
 from panelnav.planners.base import PlanResult
 from panelnav.planners.field_solvers import (
     BlockCycle,
@@ -352,6 +353,9 @@ class PanelMethodPlanner:
     together, then apply the symmetry step, ``u_max`` normalisation (the fastest-seeing robot
     moves at its v_max), the stagnation escape and, in robust mode, the fixes of spec §3.
     Robots that are not active get zero velocity.
+
+    Construction loads the compiled influence kernels when numba is installed
+    (:func:`~panelnav.planners.kernels.warm_up`), so that no planning cycle pays for it.
     """
 
     def __init__(self, config: PanelConfig | None = None) -> None:
@@ -359,6 +363,7 @@ class PanelMethodPlanner:
         if not isinstance(self.config, PanelConfig):
             raise ValueError(f"config must be a PanelConfig, got {type(self.config).__name__}")
         self._rng = np.random.default_rng(0)
+        kernels.warm_up()
         self._cycle_factor: PanelFactor | None = None
         self._cycle: BlockCycle | None = None
         self.last_factor: PanelFactor | None = None

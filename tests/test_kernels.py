@@ -185,3 +185,28 @@ def test_planner_cycle_is_the_same_with_either_kernels(solver: str) -> None:
         )
     for name in ("held", "yielded", "converged"):
         np.testing.assert_array_equal(compiled.diagnostics[name], reference.diagnostics[name])
+
+
+def test_outputs_must_be_contiguous_and_warm_up_is_idempotent() -> None:
+    starts, ends = _random_panels(np.random.default_rng(2), 4, 1.0)
+    out = np.empty((1, 4, 4)).transpose(0, 2, 1)
+    with pytest.raises(ValueError, match="C-contiguous"):
+        kernels.influence_entries(0.5 * (starts + ends), np.ones((1, 4, 2)), starts, ends, out)
+    kernels.warm_up()
+    kernels.warm_up()
+    assert kernels._warm is kernels.ENABLED
+
+
+def test_read_only_and_strided_inputs_reuse_the_warmed_up_signature() -> None:
+    """Broadcast (read-only) and strided views reach the compiled loops as the same C-contiguous
+    writable arrays as warm_up's, so no planning cycle compiles (a compile takes ~1 s)."""
+    kernels.warm_up()
+    before = set(kernels._influence_batch.signatures)
+    starts, ends = _random_panels(np.random.default_rng(4), 8, 1.0)
+    points = np.broadcast_to(0.5 * (starts + ends), (3, 8, 2))  # read-only
+    normals = np.broadcast_to(np.array([0.0, 1.0]), (3, 8, 2))
+    wide = np.zeros((3, 8, 4))
+    kernels.influence_entries(
+        points, normals, wide[..., ::2], (wide + 1.0)[..., 1::2], np.empty((3, 8, 8))
+    )
+    assert set(kernels._influence_batch.signatures) == before
