@@ -312,11 +312,12 @@ def _thread_note() -> str:
     return "BLAS threads: OPENBLAS/OMP/MKL_NUM_THREADS=1 set before importing numpy"
 
 
-def _kernel_note() -> str:
+def _kernel_note(requested: bool) -> str:
     if kernels.ENABLED:
         return f"compiled (numba {kernels.numba.__version__})"
-    reason = "--numpy-kernels" if kernels.AVAILABLE else "numba is not installed"
-    return f"numpy ({reason})"
+    if not kernels.AVAILABLE:
+        return "numpy (numba is not installed)"
+    return f"numpy ({'PANELNAV_NUMPY_KERNELS' if requested else '--numpy-kernels'})"
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -340,7 +341,7 @@ def _run(args: Args) -> None:
         )
     )
     print(_thread_note())
-    print(f"panel influence kernels: {_kernel_note()}")
+    print(f"panel influence kernels: {_kernel_note(args.compiled_kernels)}")
     if args.retain_memory and retain_freed_memory():
         print(
             "allocator: freed memory kept for reuse (glibc mallopt: mmap threshold 32 MiB, "

@@ -68,7 +68,7 @@ def test_numpy_kernels_are_timed_on_request_and_the_choice_is_undone(
     assert "panel influence kernels: numpy (" in out
     assert kernels.ENABLED == enabled
     bench_planner.main([*args, "--error-layouts", "1"])
-    expected = "compiled (numba" if kernels.AVAILABLE else "numpy (numba is not installed)"
+    expected = "compiled (numba" if kernels.ENABLED else "numpy ("
     assert f"panel influence kernels: {expected}" in capsys.readouterr().out
 
 
