@@ -17,9 +17,12 @@ Both agree with the numpy forms to a few rounding units (the tests hold them to 
 largest entry). Everything is computed in float64 and stored in the dtype of ``out``. Points
 on a panel (``η = 0`` between its ends) get the outside limit ``β = +π``, as in numpy.
 
-:data:`ENABLED` says whether callers use these kernels; it is True when numba imports and the
-environment variable ``PANELNAV_NUMPY_KERNELS`` is unset or ``0``. Setting it to ``1`` (or
-assigning ``kernels.ENABLED = False``) selects the numpy forms, for comparison.
+numba compiles them on first use (about 1 s, cached on disk afterwards);
+:class:`~panelnav.planners.multi.PanelMethodPlanner` calls :func:`warm_up` when it is built,
+so that no planning cycle is timed with it. :data:`ENABLED` says whether callers use these
+kernels; it is True when numba imports and the environment variable
+``PANELNAV_NUMPY_KERNELS`` is unset or ``0``. Setting it to ``1`` (or assigning
+``kernels.ENABLED = False``) selects the numpy forms, for comparison.
 """
 
 from __future__ import annotations
