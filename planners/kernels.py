@@ -208,7 +208,7 @@ _warm = False
 
 def warm_up() -> None:
     """Compile the kernels now (or load them from numba's cache), so that the first planning
-    cycle is not timed with it: about 3 s once per machine, then a fraction of a second per
+    cycle is not timed with it: about 1 s once per machine, then a fraction of a second per
     process. Does nothing when the kernels are disabled or already loaded."""
     global _warm
     if _warm or not ENABLED:

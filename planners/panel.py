@@ -198,8 +198,7 @@ def _compiled_normal_influence(
 ) -> np.ndarray:
     """:func:`normal_influence` by :func:`~panelnav.planners.kernels.influence_entries`, the
     leading axes broadcast and flattened into one batch axis."""
-    targets = np.broadcast_shapes(midpoints.shape[:-2], normals.shape[:-2])
-    batch = np.broadcast_shapes(targets, starts.shape[:-2], ends.shape[:-2])
+    batch = np.broadcast_shapes(*(a.shape[:-2] for a in (midpoints, normals, starts, ends)))
     m_t, m_s = midpoints.shape[-2], starts.shape[-2]
 
     def flat(array: np.ndarray, rows: int) -> np.ndarray:
@@ -255,13 +254,10 @@ def influence_matrices(starts: np.ndarray, ends: np.ndarray) -> np.ndarray:
     normals = np.stack([tangents[..., 1], -tangents[..., 0]], axis=-1)
     mid = 0.5 * (starts + ends)
     b, m = length.shape
+    if kernels.ENABLED:
+        return _compiled_normal_influence(mid, normals, starts, ends, diagonal=True)
     out = np.empty((b, m, m), dtype=length.dtype)
     if b * m == 0:
-        return out
-    if kernels.ENABLED:
-        kernels.influence_entries(mid, normals, starts, ends, out)
-        own = np.arange(m)
-        out[:, own, own] = 0.5
         return out
     # A chunk is a run of whole matrices when they are small, else a run of rows of one.
     if m * m >= _INFLUENCE_CHUNK:

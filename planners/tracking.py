@@ -148,6 +148,8 @@ class UnicycleTracker:
         # A reversing robot is tracked as the robot turned by π, driving forwards.
         reverse = np.abs(wrap_angle(planned_heading - headings)) > 0.5 * np.pi
         reverse &= moving & (False if reversible is None else np.asarray(reversible, bool))
+        # The direction the robot moves in at v > 0, before a reversal turns its tracked heading.
+        facing = np.column_stack([np.cos(headings), np.sin(headings)])
         headings = np.where(reverse, headings + np.pi, headings)
         delta = self.reference[:, :2] - positions
         cos, sin = np.cos(headings), np.sin(headings)
@@ -162,8 +164,6 @@ class UnicycleTracker:
         w = np.where(moving & ~misaligned, w, cfg.turn_in_place_gain * e_theta)
         v = np.clip(np.where(reverse, -v, v), -max_speeds, max_speeds)
         if motion_limit is not None:
-            # cos and sin are those of the tracked heading, turned by π for a reversing robot.
-            facing = np.where(reverse, -1.0, 1.0)[:, None] * np.column_stack([cos, sin])
             slack = np.abs(v) * math.sin(math.radians(cfg.limit_slack_deg))
             factors = _limit_factors(v[:, None] * facing, motion_limit, slack)
             # A slowed robot must not chase a reference that ran on without it.
@@ -181,8 +181,7 @@ def _limit_factors(
     cannot change direction, only speed). A component within ``slack`` (n,) m/s of its limit
     passes whole."""
     limited = motion_limit(motion)
-    over = np.abs(limited) < np.abs(motion)
-    over &= np.abs(motion) > np.abs(limited) + slack[:, None]
+    over = np.abs(motion) > np.abs(limited) + slack[:, None]
     with np.errstate(divide="ignore", invalid="ignore"):
         ratios = np.where(over, np.abs(limited) / np.abs(motion), 1.0)
     return np.clip(ratios.min(axis=1), 0.0, 1.0)
