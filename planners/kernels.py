@@ -27,8 +27,10 @@ kernels; it is True when numba imports and the environment variable
 
 from __future__ import annotations
 
+import functools
 import math
 import os
+from collections.abc import Callable
 
 import numpy as np
 
@@ -142,19 +144,41 @@ def _log_ratio_angle_rows(
             beta[i, j] = angle
 
 
+_OPTIONS = {"fastmath": {"contract"}, "error_model": "numpy", "cache": True, "nogil": True}
+
 if AVAILABLE:
-    _options = {"fastmath": {"contract"}, "error_model": "numpy", "cache": True, "nogil": True}
-    _odd_series = numba.njit(inline="always", **_options)(_odd_series)
-    _log_ratio_angle = numba.njit(inline="always", **_options)(_log_ratio_angle)
-    _influence_batch = numba.njit(**_options)(_influence_batch)
-    _log_ratio_angle_rows = numba.njit(**_options)(_log_ratio_angle_rows)
+    _odd_series = numba.njit(inline="always", **_OPTIONS)(_odd_series)
+    _log_ratio_angle = numba.njit(inline="always", **_OPTIONS)(_log_ratio_angle)
+
+
+@functools.cache
+def _loops() -> tuple[Callable[..., None], Callable[..., None]]:
+    """``(influence batch, log-ratio rows)`` compiled, or loaded from numba's cache, for float64
+    inputs of any memory layout and float64 or float32 output (the plain Python loops when
+    numba is missing).
+
+    The signatures are explicit, so no call compiles another specialisation, and they declare
+    layout ``A`` (any strides) even though callers pass contiguous arrays: for arrays typed
+    C-contiguous LLVM vectorises the inner loop by evaluating both branches (series and
+    ``atan2``/``log``) in every lane, which made the 417-panel matrix take 4.6 ms instead of
+    2.7 ms.
+    """
+    if not AVAILABLE:
+        return _influence_batch, _log_ratio_angle_rows
+    vector, matrix = numba.float64[:], numba.float64[:, :]
+    batch = [numba.void(*[matrix] * 9, out[:, :, :]) for out in (numba.float64, numba.float32)]
+    rows = [numba.void(*[vector] * 7, matrix, matrix)]
+    return (
+        numba.njit(batch, **_OPTIONS)(_influence_batch),
+        numba.njit(rows, **_OPTIONS)(_log_ratio_angle_rows),
+    )
 
 
 def _components(array: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """C-contiguous, writable float64 x and y components of (..., 2) points: numba compiles
-    one signature per layout and write flag, so every call must present the same."""
+    """Writable float64 x and y components of (..., 2) points (the compiled signatures take
+    writable arrays; a read-only broadcast view is copied)."""
     array = np.asarray(array, dtype=np.float64)
-    return tuple(np.require(array[..., k], np.float64, ["C", "W"]) for k in (0, 1))
+    return tuple(np.require(array[..., k], np.float64, ["W"]) for k in (0, 1))
 
 
 def _source_terms(starts: np.ndarray, ends: np.ndarray) -> tuple[np.ndarray, ...]:
@@ -176,18 +200,19 @@ def influence_entries(
         normals: (B, T, 2) their unit normals.
         starts: (B, S, 2) panel starts, metres.
         ends: (B, S, 2) panel ends, metres (no zero-length panels).
-        out: (B, T, S) C-contiguous float64 or float32 output; a point on a panel gets
-            ``β = +π`` (callers set a set's own diagonal to 1/2).
+        out: (B, T, S) writable float64 or float32 output, any strides; a point on a panel
+            gets ``β = +π`` (callers set a set's own diagonal to 1/2).
 
     Returns:
         ``out``.
     """
-    if not out.flags.c_contiguous:
-        raise ValueError("out must be C-contiguous")
+    if out.dtype not in (np.float64, np.float32) or not out.flags.writeable:
+        raise ValueError(f"out must be a writable float64 or float32 array, got {out.dtype}")
     if out.size == 0:
         return out
     ax, ay, tx, ty, length = _source_terms(starts, ends)
-    _influence_batch(*_components(points), *_components(normals), ax, ay, tx, ty, length, out)
+    batch, _ = _loops()
+    batch(*_components(points), *_components(normals), ax, ay, tx, ty, length, out)
     return out
 
 
@@ -199,22 +224,14 @@ def log_ratio_and_angle(
     log_ratio = np.empty((len(points), len(ax)))
     beta = np.empty_like(log_ratio)
     if log_ratio.size:
-        _log_ratio_angle_rows(*_components(points), ax, ay, tx, ty, length, log_ratio, beta)
+        _, rows = _loops()
+        rows(*_components(points), ax, ay, tx, ty, length, log_ratio, beta)
     return log_ratio, beta
-
-
-_warm = False
 
 
 def warm_up() -> None:
     """Compile the kernels now (or load them from numba's cache), so that the first planning
     cycle is not timed with it: about 1 s once per machine, then a fraction of a second per
     process. Does nothing when the kernels are disabled or already loaded."""
-    global _warm
-    if _warm or not ENABLED:
-        return
-    starts = np.array([[[0.0, 0.0], [1.0, 0.0]]])
-    ends = np.array([[[1.0, 0.0], [1.0, 1.0]]])
-    influence_entries(0.5 * (starts + ends), np.ones((1, 2, 2)), starts, ends, np.empty((1, 2, 2)))
-    log_ratio_and_angle(np.ones((1, 2)), starts[0], ends[0])
-    _warm = True
+    if ENABLED:
+        _loops()

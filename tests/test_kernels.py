@@ -187,21 +187,27 @@ def test_planner_cycle_is_the_same_with_either_kernels(solver: str) -> None:
         np.testing.assert_array_equal(compiled.diagnostics[name], reference.diagnostics[name])
 
 
-def test_outputs_must_be_contiguous_and_warm_up_is_idempotent() -> None:
+def test_outputs_of_any_layout_and_bad_outputs_rejected() -> None:
     starts, ends = _random_panels(np.random.default_rng(2), 4, 1.0)
-    out = np.empty((1, 4, 4)).transpose(0, 2, 1)
-    with pytest.raises(ValueError, match="C-contiguous"):
-        kernels.influence_entries(0.5 * (starts + ends), np.ones((1, 4, 2)), starts, ends, out)
-    kernels.warm_up()
-    kernels.warm_up()
-    assert kernels._warm is kernels.ENABLED
+    points, normals = 0.5 * (starts + ends), np.ones((1, 4, 2)) / np.sqrt(2.0)
+    expected = kernels.influence_entries(points, normals, starts, ends, np.empty((1, 4, 4)))
+    transposed = np.empty((1, 4, 4)).transpose(0, 2, 1)
+    kernels.influence_entries(points, normals, starts, ends, transposed)
+    np.testing.assert_array_equal(transposed, expected)
+    with pytest.raises(ValueError, match=r"out must be a writable float64 or float32.*int64"):
+        kernels.influence_entries(points, normals, starts, ends, np.empty((1, 4, 4), dtype=int))
 
 
-def test_read_only_and_strided_inputs_reuse_the_warmed_up_signature() -> None:
-    """Broadcast (read-only) and strided views reach the compiled loops as the same C-contiguous
-    writable arrays as warm_up's, so no planning cycle compiles (a compile takes ~1 s)."""
+def test_compiled_signatures_are_fixed_and_of_any_layout() -> None:
+    """The loops are compiled for layout A (any strides; C-typed arrays let LLVM vectorise
+    both branches, which is slower) with explicit signatures, so read-only broadcast and
+    strided views run without compiling anything new (a compile takes ~1 s)."""
     kernels.warm_up()
-    before = set(kernels._influence_batch.signatures)
+    batch, rows = kernels._loops()
+    assert kernels._loops() is kernels._loops()
+    for dispatcher in (batch, rows):
+        assert all(arg.layout == "A" for sig in dispatcher.signatures for arg in sig)
+    before = (list(batch.signatures), list(rows.signatures))
     starts, ends = _random_panels(np.random.default_rng(4), 8, 1.0)
     points = np.broadcast_to(0.5 * (starts + ends), (3, 8, 2))  # read-only
     normals = np.broadcast_to(np.array([0.0, 1.0]), (3, 8, 2))
@@ -209,4 +215,6 @@ def test_read_only_and_strided_inputs_reuse_the_warmed_up_signature() -> None:
     kernels.influence_entries(
         points, normals, wide[..., ::2], (wide + 1.0)[..., 1::2], np.empty((3, 8, 8))
     )
-    assert set(kernels._influence_batch.signatures) == before
+    kernels.influence_entries(points, normals, starts, ends, np.empty((3, 8, 8), dtype=np.float32))
+    kernels.log_ratio_and_angle(points[0], starts[0, ::2], ends[0, ::2])
+    assert (batch.signatures, rows.signatures) == before
