@@ -68,8 +68,10 @@ def match_keys(known: np.ndarray, query: np.ndarray) -> np.ndarray:
     return np.where(known_rows[order][position] == query_rows, order[position], -1)
 
 
-RECURSION_MIN_SIZE = 160
-"""Below this size :func:`explicit_inverse` hands the matrix to LAPACK directly."""
+RECURSION_MIN_SIZE = 64
+"""Below this size :func:`explicit_inverse` hands the matrix to LAPACK directly. LAPACK is slow
+on small matrices too (a 104 × 104 inverse takes 0.28 ms, two 52 × 52 ones and their products
+less than half that): 64 makes a 417-panel inverse 4.6 ms instead of 5.1 ms with 160."""
 
 
 def explicit_inverse(matrix: np.ndarray) -> np.ndarray | None:
@@ -77,9 +79,10 @@ def explicit_inverse(matrix: np.ndarray) -> np.ndarray | None:
 
     Large matrices are inverted by 2 × 2 block partitioning (the inverse of the leading block
     and of its Schur complement, recursively, joined by matrix products), which runs at matrix
-    product speed, about twice as fast as LAPACK's getri. Without pivoting across the blocks it
-    is only used while both blocks are well conditioned (1-norm condition at most
-    :data:`MAX_UPDATE_GROWTH`); otherwise LAPACK's pivoted LU (getrf + getri) is used.
+    product speed, about three times as fast as LAPACK's getrf + getri (4.6 against 13 ms for
+    417 panels). Without pivoting across the blocks it is only used while both blocks are well
+    conditioned (1-norm condition at most :data:`MAX_UPDATE_GROWTH`); otherwise LAPACK's
+    pivoted LU (getrf + getri) is used.
     """
     if not np.all(np.isfinite(matrix)):
         return None
