@@ -89,7 +89,9 @@ class PanelPlanResult(PlanResult):
     - ``dodged``: stepping out of a moving obstacle's path;
     - ``straight``: its field failed but the way to the goal is clear, so it drives straight;
     - ``final_approach``: near its goal, held or inside by the inflation only, it drives
-      straight to the goal because the way is physically clear.
+      straight to the goal because the way is physically clear;
+    - ``wall_slide``: its field points mostly into an arena wall, so it slides along the wall
+      (see :attr:`PanelConfig.wall_slide_fraction`).
     """
 
     def __getattr__(self, name: str) -> np.ndarray:
@@ -546,8 +548,9 @@ class PanelMethodPlanner:
             normal &= ~yielded
             held |= yielded
         drive, drive_speed = u, speed
+        wall_slide = np.zeros(n, dtype=bool)
         if cfg.walls_limit_u_max and snap.arena is not None and np.any(normal):
-            drive, drive_speed = self._wall_limited_field(u, speed, normal, snap)
+            drive, drive_speed, wall_slide = self._wall_limited_field(u, speed, normal, snap)
         scale, symmetry_slowed = _symmetry_factors(drive_speed, normal, cfg.symmetry_rel_tol)
 
         in_u_max = normal.copy()
@@ -633,6 +636,7 @@ class PanelMethodPlanner:
             "dodged": dodged,
             "straight": straight,
             "final_approach": final,
+            "wall_slide": wall_slide & ~held & ~dodged,
         }
         return PanelPlanResult(
             velocities=velocities,
@@ -784,21 +788,24 @@ class PanelMethodPlanner:
 
     def _wall_limited_field(
         self, u: np.ndarray, speed: np.ndarray, robots: np.ndarray, snap: _Snapshot
-    ) -> tuple[np.ndarray, np.ndarray]:
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The field of the selected robots as the arena walls let them follow it.
 
         A full-speed step along ``u`` is wall-limited (:func:`wall_limited_velocities`) and
         scaled back to ``|u|``: the component into a wall within the buffer is removed, the
-        part along it kept. Other rows are returned unchanged.
+        part along it kept. Where that leaves less than ``wall_slide_fraction`` of ``|u|``,
+        the robot slides along the wall at ``|u|`` instead (:meth:`_wall_slides`), when a way
+        along it serves. Other rows are returned unchanged.
 
         Returns:
-            ``(u, |u|)``: (n, 2) m/s and (n,).
+            ``(u, |u|, sliding)``: (n, 2) m/s, (n,) and (n,) bool.
         """
         cfg = self.config
         drive, drive_speed = u.copy(), speed.copy()
+        sliding = np.zeros(len(u), dtype=bool)
         rows = np.flatnonzero(robots & (snap.max_speeds > 0) & (speed > 0))
         if len(rows) == 0:
-            return drive, drive_speed
+            return drive, drive_speed, sliding
         v_max = snap.max_speeds[rows]
         full = (v_max / speed[rows])[:, None] * u[rows]
         radii = 0.5 * np.hypot(snap.sizes[rows, 0], snap.sizes[rows, 1])
@@ -813,7 +820,55 @@ class PanelMethodPlanner:
         )
         drive[rows] = (speed[rows] / v_max)[:, None] * limited
         drive_speed[rows] = np.hypot(drive[rows, 0], drive[rows, 1])
-        return drive, drive_speed
+        blocked = rows[drive_speed[rows] < cfg.wall_slide_fraction * speed[rows]]
+        if len(blocked):
+            directions = self._wall_slides(snap, blocked)
+            found = np.isfinite(directions[:, 0])
+            chosen = blocked[found]
+            drive[chosen] = speed[chosen, None] * directions[found]
+            drive_speed[chosen] = speed[chosen]
+            sliding[chosen] = True
+        return drive, drive_speed, sliding
+
+    def _wall_slides(self, snap: _Snapshot, rows: np.ndarray) -> np.ndarray:
+        """(c, 2) unit direction along a wall for each selected robot, NaN where none serves.
+
+        Candidates are the two directions along every wall whose taper zone the robot is in
+        (:func:`wall_limited_velocities`) that lead into none of those walls; the one with the
+        largest component towards the goal is taken if that component is positive and the
+        stretch of ``wall_slide_lookahead_m`` along it keeps out of every other inflated body.
+        """
+        cfg = self.config
+        x_min, y_min, x_max, y_max = snap.arena
+        positions = snap.positions[rows]
+        radii = 0.5 * np.hypot(snap.sizes[rows, 0], snap.sizes[rows, 1])
+        gaps = np.stack(
+            [positions[:, 0] - x_min, x_max - positions[:, 0],
+             positions[:, 1] - y_min, y_max - positions[:, 1]],
+            axis=1,
+        ) - radii[:, None]  # fmt: skip
+        near = gaps < cfg.wall_buffer_m + cfg.wall_taper_m  # (c, 4)
+        outward = np.array([[-1.0, 0.0], [1.0, 0.0], [0.0, -1.0], [0.0, 1.0]])
+        candidates = np.array([[0.0, 1.0], [0.0, -1.0], [1.0, 0.0], [-1.0, 0.0]])
+        along = np.array([[1, 1, 0, 0], [1, 1, 0, 0], [0, 0, 1, 1], [0, 0, 1, 1]], dtype=bool)
+        # candidate k runs along wall w if along[w, k]; it is usable along a near wall and
+        # into none of them.
+        usable = (near @ along) > 0  # (c, 4)
+        into = (candidates @ outward.T) > 0  # (k, w)
+        usable &= ~(near[:, None, :] & into[None, :, :]).any(axis=2)
+        to_goal = snap.goals[rows] - positions
+        to_goal /= np.maximum(np.hypot(to_goal[:, 0], to_goal[:, 1]), 1e-12)[:, None]
+        score = np.where(usable, to_goal @ candidates.T, -np.inf)
+        best = np.argmax(score, axis=1)
+        directions = np.full((len(rows), 2), np.nan)
+        ok = score[np.arange(len(rows)), best] > 0
+        if np.any(ok):
+            bodies, _, robot_body, _, _ = self._last_build
+            pick = np.flatnonzero(ok)
+            ends = positions[pick] + cfg.wall_slide_lookahead_m * candidates[best[pick]]
+            clear = segments_clear_of_bodies(positions[pick], ends, bodies, robot_body[rows[pick]])
+            directions[pick[clear]] = candidates[best[pick[clear]]]
+        return directions
 
     def _mover_regions(self, snap: _Snapshot) -> list[np.ndarray]:
         """The moving obstacles' bodies of this cycle's fields: the regions they sweep over the

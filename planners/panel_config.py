@@ -50,6 +50,7 @@ _MODE_DEFAULTS: dict[str, dict[str, Any]] = {
         "moving_lookahead_s": 1.0,
         "dodge_moving_obstacles": True,
         "walls_limit_u_max": True,
+        "wall_slide_fraction": 0.5,
         "straight_when_field_fails": True,
         "final_approach_m": 1.0,
     },
@@ -69,6 +70,7 @@ _MODE_DEFAULTS: dict[str, dict[str, Any]] = {
         "moving_lookahead_s": 0.0,
         "dodge_moving_obstacles": False,
         "walls_limit_u_max": False,
+        "wall_slide_fraction": 0.0,
         "straight_when_field_fails": False,
         "final_approach_m": 0.0,
     },
@@ -172,6 +174,15 @@ class PanelConfig:
     the robot follow it (a full-speed step along the field, wall-limited, scaled back to
     ``|u|``), so a robot whose field points into a wall does not set everyone's pace and
     freeze the others (robust; paper: off, and walls only limit the final velocities)."""
+    wall_slide_fraction: float | None = None
+    """With ``walls_limit_u_max``, a robot whose field the walls cut to less than this fraction
+    of ``|u|`` (the field points mostly into a wall or a corner) slides along the wall instead,
+    at ``|u|``, in the wall direction that leads most towards its goal, when that direction
+    is free of every other inflated body for ``wall_slide_lookahead_m`` (robust: 0.5; paper
+    and 0: off). Walls are not panels, so next to a wall the field can point into it: the
+    outflow of nearby obstacles' sources has nowhere else to go."""
+    wall_slide_lookahead_m: float = 0.3
+    """Length of the stretch along the wall that must be free for a slide, metres."""
     wall_extension_m: float = 3.0
     """Static obstacles touching an arena wall are continued this far beyond it, metres (see
     :func:`wall_extensions`)."""
@@ -233,7 +244,7 @@ class PanelConfig:
             "final_approach_margin_m",
         ):
             check_non_negative(getattr(self, name), name)
-        for name in ("low_speed_hold_fraction", "escape_speed_fraction"):
+        for name in ("low_speed_hold_fraction", "escape_speed_fraction", "wall_slide_fraction"):
             value = check_non_negative(getattr(self, name), name)
             if value > 1.0:
                 raise ValueError(f"{name} must be in [0, 1], got {value!r}")
@@ -242,6 +253,7 @@ class PanelConfig:
         check_positive(self.wall_taper_m, "wall_taper_m")
         check_positive(self.mover_taper_m, "mover_taper_m")
         check_positive(self.wall_extension_m, "wall_extension_m")
+        check_positive(self.wall_slide_lookahead_m, "wall_slide_lookahead_m")
         if self.yield_angle_deg is not None and not 0.0 < self.yield_angle_deg < 180.0:
             raise ValueError(
                 f"yield_angle_deg must be in (0, 180) or None, got {self.yield_angle_deg!r}"

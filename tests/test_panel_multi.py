@@ -649,6 +649,32 @@ def test_arena_walls_limit_the_approach_instead_of_enclosing_the_field() -> None
     assert free.motion_limit is None  # no arena, no limit
 
 
+def _cornered(static: list[np.ndarray]) -> WorldSnapshot:
+    """A robot in the bottom-left corner of a 6 m arena, its goal far up and to the right."""
+    base = make_snapshot([(-2.84, -2.84)], [(1.8, 2.4)], static=static, max_speed=0.2)
+    return WorldSnapshot(**{**base.__dict__, "walled": True, "arena": (-3.0, -3.0, 3.0, 3.0)})
+
+
+def test_a_robot_whose_field_points_into_a_corner_slides_along_a_wall() -> None:
+    # The obstacle between the robot and its goal pushes its field into the corner (walls
+    # are not panels): the wall limit alone leaves it creeping into the corner for ever.
+    cornered = _cornered([box(-2.3, -2.3, -1.3, -1.3)])
+    literal = PanelMethodPlanner(PanelConfig.robust(wall_slide_fraction=0.0)).plan(cornered)
+    assert np.all(literal.velocities[0] < 0.0)  # into the corner
+    assert np.hypot(*literal.velocities[0]) < 0.01
+    slid = PanelMethodPlanner().plan(cornered)
+    # Up the left wall: of the two directions out of the corner, the one leading most
+    # towards the goal, at full speed (the only robot sets u_max).
+    np.testing.assert_allclose(slid.velocities[0], [0.0, 0.2], atol=1e-12)
+    assert slid.wall_slide[0] and not slid.held[0] and not literal.wall_slide[0]
+    # An obstacle against the left wall just above closes that way: along the bottom wall.
+    blocked = PanelMethodPlanner().plan(
+        _cornered([box(-2.3, -2.3, -1.3, -1.3), box(-3.0, -2.5, -2.6, -2.1)])
+    )
+    assert blocked.velocities[0, 0] > 0.19 and abs(blocked.velocities[0, 1]) < 0.01
+    assert PanelConfig.paper().wall_slide_fraction == 0.0
+
+
 def test_approach_to_a_moving_obstacles_path_is_limited_near_it() -> None:
     from panelnav.planners.multi import approach_limited_velocities
 
