@@ -247,6 +247,31 @@ def wall_extensions(
     return boxes
 
 
+_WALL_FACES = ((0, -1.0), (0, 1.0), (1, -1.0), (1, 1.0))
+"""The arena's walls as (axis, sign of the outward direction): x_min, x_max, y_min, y_max."""
+
+_WALL_OUTWARD = np.array([[-1.0, 0.0], [1.0, 0.0], [0.0, -1.0], [0.0, 1.0]])
+"""(4, 2) unit directions from the arena into each wall of :data:`_WALL_FACES`."""
+
+
+def wall_gaps(
+    positions: np.ndarray, radii: np.ndarray, arena: tuple[float, float, float, float]
+) -> np.ndarray:
+    """(n, 4) gap from each robot's enclosing disc to the walls x_min, x_max, y_min, y_max.
+
+    Args:
+        positions: (n, 2) robot centres, metres.
+        radii: (n,) radii of the robots' enclosing discs, metres.
+        arena: (x_min, y_min, x_max, y_max) wall faces, metres.
+
+    Returns:
+        (n, 4) gaps, metres (negative for a disc through a wall).
+    """
+    x_min, y_min, x_max, y_max = arena
+    x, y = positions[:, 0], positions[:, 1]
+    return np.stack([x - x_min, x_max - x, y - y_min, y_max - y], axis=1) - radii[:, None]
+
+
 def wall_limited_velocities(
     velocities: np.ndarray,
     positions: np.ndarray,
@@ -276,17 +301,10 @@ def wall_limited_velocities(
     Returns:
         (n, 2) limited velocities.
     """
-    x_min, y_min, x_max, y_max = arena
     out = velocities.copy()
-    faces = (
-        (0, -1.0, positions[:, 0] - x_min),
-        (0, 1.0, x_max - positions[:, 0]),
-        (1, -1.0, positions[:, 1] - y_min),
-        (1, 1.0, y_max - positions[:, 1]),
-    )
-    for axis, sign, distance in faces:
-        gap = distance - radii
-        allowed = max_speeds * np.clip((gap - buffer_m) / taper_m, 0.0, 1.0)
+    gaps = wall_gaps(positions, radii, arena)
+    for face, (axis, sign) in enumerate(_WALL_FACES):
+        allowed = max_speeds * np.clip((gaps[:, face] - buffer_m) / taper_m, 0.0, 1.0)
         towards = sign * out[:, axis]
         out[:, axis] = np.where(towards > allowed, sign * allowed, out[:, axis])
     return out
@@ -839,23 +857,16 @@ class PanelMethodPlanner:
         stretch of ``wall_slide_lookahead_m`` along it keeps out of every other inflated body.
         """
         cfg = self.config
-        x_min, y_min, x_max, y_max = snap.arena
         positions = snap.positions[rows]
         radii = 0.5 * np.hypot(snap.sizes[rows, 0], snap.sizes[rows, 1])
-        gaps = np.stack(
-            [positions[:, 0] - x_min, x_max - positions[:, 0],
-             positions[:, 1] - y_min, y_max - positions[:, 1]],
-            axis=1,
-        ) - radii[:, None]  # fmt: skip
-        near = gaps < cfg.wall_buffer_m + cfg.wall_taper_m  # (c, 4)
-        outward = np.array([[-1.0, 0.0], [1.0, 0.0], [0.0, -1.0], [0.0, 1.0]])
-        candidates = np.array([[0.0, 1.0], [0.0, -1.0], [1.0, 0.0], [-1.0, 0.0]])
-        along = np.array([[1, 1, 0, 0], [1, 1, 0, 0], [0, 0, 1, 1], [0, 0, 1, 1]], dtype=bool)
-        # candidate k runs along wall w if along[w, k]; it is usable along a near wall and
-        # into none of them.
-        usable = (near @ along) > 0  # (c, 4)
-        into = (candidates @ outward.T) > 0  # (k, w)
-        usable &= ~(near[:, None, :] & into[None, :, :]).any(axis=2)
+        near = wall_gaps(positions, radii, snap.arena) < cfg.wall_buffer_m + cfg.wall_taper_m
+        # The four axis directions; candidate k runs along wall w when it is perpendicular to
+        # the wall's outward direction, and leads into it when it equals that direction.
+        candidates = _WALL_OUTWARD
+        cosines = _WALL_OUTWARD @ candidates.T  # (w, k)
+        along_near = (near @ (cosines == 0.0)) > 0  # (c, k)
+        into_near = (near @ (cosines > 0.0)) > 0
+        usable = along_near & ~into_near
         to_goal = snap.goals[rows] - positions
         to_goal /= np.maximum(np.hypot(to_goal[:, 0], to_goal[:, 1]), 1e-12)[:, None]
         score = np.where(usable, to_goal @ candidates.T, -np.inf)

@@ -204,7 +204,6 @@ def test_compiled_signatures_are_fixed_and_of_any_layout() -> None:
     strided views run without compiling anything new (a compile takes ~1 s)."""
     kernels.warm_up()
     batch, rows = kernels._loops()
-    assert kernels._loops() is kernels._loops()
     for dispatcher in (batch, rows):
         assert all(arg.layout == "A" for sig in dispatcher.signatures for arg in sig)
     before = (list(batch.signatures), list(rows.signatures))

@@ -667,11 +667,13 @@ def test_a_robot_whose_field_points_into_a_corner_slides_along_a_wall() -> None:
     # towards the goal, at full speed (the only robot sets u_max).
     np.testing.assert_allclose(slid.velocities[0], [0.0, 0.2], atol=1e-12)
     assert slid.wall_slide[0] and not slid.held[0] and not literal.wall_slide[0]
-    # An obstacle against the left wall just above closes that way: along the bottom wall.
+    # An obstacle against the left wall just above closes that way, and its outflow turns the
+    # field along the bottom wall: the robot follows its field there, no slide needed.
     blocked = PanelMethodPlanner().plan(
         _cornered([box(-2.3, -2.3, -1.3, -1.3), box(-3.0, -2.5, -2.6, -2.1)])
     )
     assert blocked.velocities[0, 0] > 0.19 and abs(blocked.velocities[0, 1]) < 0.01
+    assert not blocked.wall_slide[0]
     assert PanelConfig.paper().wall_slide_fraction == 0.0
 
 
