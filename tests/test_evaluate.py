@@ -7,6 +7,7 @@ import csv
 import dataclasses
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -192,6 +193,26 @@ def test_builtin_suites_have_the_promised_content():
         if e.label.startswith("clutter")
     ]
     assert [len(m) > 0 for m in moving] == [False, True]
+
+
+RESULTS = Path(__file__).resolve().parents[1] / "baselines" / "results"
+
+
+@pytest.mark.parametrize("path", sorted(RESULTS.glob("*.toml")), ids=lambda p: p.stem)
+def test_published_results_match_their_suite_files(path):
+    # Every suite file beside the published results reads, builds its scenarios, and is the
+    # suite a summary there was made from (same id and digest), so the README's numbers can
+    # be reproduced from it.
+    suite = read_suite_file(path)
+    for entry in suite.entries:
+        assert entry.resolve(suite.seeds[0]).n_robots > 0
+    summaries = [
+        text
+        for text in (p.read_text() for p in RESULTS.glob("*.md"))
+        if text.startswith(f"# Benchmark: suite `{suite.id}`")
+    ]
+    assert summaries, f"no summary of {suite.id} in {RESULTS}"
+    assert all(f"- suite digest: `{suite.digest()}`" in text for text in summaries)
 
 
 def test_derived_suites_are_renamed():
