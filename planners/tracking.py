@@ -62,6 +62,12 @@ class TrackerConfig:
     the edge of the zone (a wall's buffer) leaning a hair towards it would creep along it
     instead of driving on; with the slack it drifts in by at most about ``v sin(slack) / (v_r
     k_θ)`` before it is parallel (millimetres)."""
+    urgent_turn_first_deg: float = 60.0
+    """An urgent move (a reversible robot's: a dodge) more than this many degrees off the
+    robot's heading, forwards or backwards, turns on the spot before it drives, degrees in
+    (0, 90]. Driving on while turning moves the robot along its heading, and one facing the
+    obstacle it dodges drove into it (random clutter seed 103, unicycle: the dodge pointed 70°
+    off a heading aimed at the obstacle)."""
 
     def __post_init__(self) -> None:
         for name in ("k_x", "k_y", "k_theta", "turn_in_place_gain", "resync_distance"):
@@ -76,6 +82,9 @@ class TrackerConfig:
             raise ValueError(
                 f"limit_slack_deg: expected a number in [0, 90), got {self.limit_slack_deg!r}"
             )
+        turn = self.urgent_turn_first_deg
+        if not (isinstance(turn, int | float) and 0 < turn <= 90):
+            raise ValueError(f"urgent_turn_first_deg: expected a number in (0, 90], got {turn!r}")
 
 
 class UnicycleTracker:
@@ -146,8 +155,9 @@ class UnicycleTracker:
         w_ref = wrap_angle(planned_heading - previous_heading) / dt
 
         # A reversing robot is tracked as the robot turned by π, driving forwards.
+        urgent = np.zeros(n, dtype=bool) if reversible is None else np.asarray(reversible, bool)
         reverse = np.abs(wrap_angle(planned_heading - headings)) > 0.5 * np.pi
-        reverse &= moving & (False if reversible is None else np.asarray(reversible, bool))
+        reverse &= moving & urgent
         # The direction the robot moves in at v > 0, before a reversal turns its tracked heading.
         facing = np.column_stack([np.cos(headings), np.sin(headings)])
         headings = np.where(reverse, headings + np.pi, headings)
@@ -158,8 +168,10 @@ class UnicycleTracker:
         e_theta = wrap_angle(planned_heading - headings)
         v = v_ref * np.cos(e_theta) + cfg.k_x * e_x
         w = w_ref + v_ref * (cfg.k_y * e_y + cfg.k_theta * np.sin(e_theta))
-        # Facing far from the planned direction: turn first, do not drive off sideways.
-        misaligned = np.abs(e_theta) > 0.5 * np.pi
+        # Facing far from the planned direction: turn first, do not drive off sideways (an
+        # urgent move sooner: driving along the heading may lead into what it evades).
+        limit = np.where(urgent, math.radians(cfg.urgent_turn_first_deg), 0.5 * np.pi)
+        misaligned = np.abs(e_theta) > limit
         v = np.where(moving & ~misaligned, v, 0.0)
         w = np.where(moving & ~misaligned, w, cfg.turn_in_place_gain * e_theta)
         v = np.clip(np.where(reverse, -v, v), -max_speeds, max_speeds)

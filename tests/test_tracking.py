@@ -74,6 +74,30 @@ def test_a_reversible_robot_backs_along_a_direction_behind_it() -> None:
     assert np.all(ahead[:, 0] > 0.0)
 
 
+def test_an_urgent_move_far_off_the_heading_turns_first() -> None:
+    # A dodge 70° off the heading, forwards or backwards: a robot aimed at the obstacle it
+    # dodges would drive into it while turning, so it turns on the spot first; an ordinary
+    # move drives on, and an urgent one within 60° of the heading drives at once.
+    off = math.radians(70.0)
+    start = [0.0, 0.0, 0.0]
+    for direction in (off, math.pi - off):
+        planned = 0.2 * np.array([math.cos(direction), math.sin(direction)])
+        _, urgent = drive(UnicycleTracker(), start, planned, steps=1, reversible=True)
+        assert urgent[0, 0] == 0.0 and urgent[0, 1] != 0.0
+    planned = 0.2 * np.array([math.cos(off), math.sin(off)])
+    _, ordinary = drive(UnicycleTracker(), start, planned, steps=1)
+    assert ordinary[0, 0] > 0.0
+    near = 0.2 * np.array([math.cos(0.5), math.sin(0.5)])
+    _, urgent = drive(UnicycleTracker(), start, near, steps=1, reversible=True)
+    assert urgent[0, 0] > 0.0
+    # Turned to within 60° it drives; the turn takes it there within about a second.
+    _, commands = drive(UnicycleTracker(), start, planned, steps=12, reversible=True)
+    assert np.any(commands[:, 0] > 0.0)
+    unlimited = UnicycleTracker(TrackerConfig(urgent_turn_first_deg=90.0))
+    _, drives = drive(unlimited, start, planned, steps=1, reversible=True)
+    assert drives[0, 0] > 0.0
+
+
 def test_bad_tracker_settings_are_rejected() -> None:
     with pytest.raises(ValueError, match="k_y"):
         TrackerConfig(k_y=0.0)
@@ -82,6 +106,9 @@ def test_bad_tracker_settings_are_rejected() -> None:
     for bad in (-1.0, 90.0, float("nan"), "2"):
         with pytest.raises(ValueError, match="limit_slack_deg"):
             TrackerConfig(limit_slack_deg=bad)
+    for bad in (0.0, 91.0, float("nan")):
+        with pytest.raises(ValueError, match="urgent_turn_first_deg"):
+            TrackerConfig(urgent_turn_first_deg=bad)
 
 
 def _wall_at(y_wall: float, buffer: float, taper: float, radius: float = 0.125):
