@@ -126,6 +126,11 @@ class _Snapshot:
     """Each robot's body, validated and counter-clockwise (:func:`normalise_polygons`)."""
 
     @property
+    def circumradii(self) -> np.ndarray:
+        """(n,) radius of each robot's enclosing disc, metres."""
+        return 0.5 * np.hypot(self.sizes[:, 0], self.sizes[:, 1])
+
+    @property
     def movers_travelling(self) -> np.ndarray:
         """(m,) bool: which moving obstacles are moving now (the others stand still)."""
         return np.hypot(self.mover_velocities[:, 0], self.mover_velocities[:, 1]) > 0.0
@@ -250,7 +255,7 @@ def wall_extensions(
 _WALL_FACES = ((0, -1.0), (0, 1.0), (1, -1.0), (1, 1.0))
 """The arena's walls as (axis, sign of the outward direction): x_min, x_max, y_min, y_max."""
 
-_WALL_OUTWARD = np.array([[-1.0, 0.0], [1.0, 0.0], [0.0, -1.0], [0.0, 1.0]])
+_WALL_OUTWARD = np.array([[sign * (axis == 0), sign * (axis == 1)] for axis, sign in _WALL_FACES])
 """(4, 2) unit directions from the arena into each wall of :data:`_WALL_FACES`."""
 
 
@@ -628,7 +633,7 @@ class PanelMethodPlanner:
             motion_limit = functools.partial(
                 wall_limited_velocities,
                 positions=snap.positions,
-                radii=0.5 * np.hypot(snap.sizes[:, 0], snap.sizes[:, 1]),
+                radii=snap.circumradii,
                 arena=snap.arena,
                 max_speeds=v_max,
                 buffer_m=cfg.wall_buffer_m,
@@ -792,7 +797,7 @@ class PanelMethodPlanner:
         period.
         """
         rows = np.flatnonzero(robots)
-        radius = 0.5 * np.hypot(snap.sizes[rows, 0], snap.sizes[rows, 1])
+        radius = snap.circumradii[rows]
         travel = (snap.max_speeds[rows] + snap.max_speeds.max()) * snap.dt
         clear = np.zeros(len(snap.positions), dtype=bool)
         clear[rows] = segments_clear_of_bodies(
@@ -826,7 +831,7 @@ class PanelMethodPlanner:
             return drive, drive_speed, sliding
         v_max = snap.max_speeds[rows]
         full = (v_max / speed[rows])[:, None] * u[rows]
-        radii = 0.5 * np.hypot(snap.sizes[rows, 0], snap.sizes[rows, 1])
+        radii = snap.circumradii[rows]
         limited = wall_limited_velocities(
             full,
             snap.positions[rows],
@@ -858,7 +863,7 @@ class PanelMethodPlanner:
         """
         cfg = self.config
         positions = snap.positions[rows]
-        radii = 0.5 * np.hypot(snap.sizes[rows, 0], snap.sizes[rows, 1])
+        radii = snap.circumradii[rows]
         near = wall_gaps(positions, radii, snap.arena) < cfg.wall_buffer_m + cfg.wall_taper_m
         # The four axis directions; candidate k runs along wall w when it is perpendicular to
         # the wall's outward direction, and leads into it when it equals that direction.
