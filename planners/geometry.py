@@ -1207,3 +1207,75 @@ def whole_edge_pieces(
     starts, ends, body = _stack_polygons(polys)
     empty = np.zeros(0, dtype=int)
     return BoundaryPieces(starts, ends, body, np.arange(len(starts)), empty, empty)
+
+
+def vertex_probe_points(
+    points: np.ndarray,
+    polygons: Sequence[np.ndarray],
+    own: np.ndarray,
+    distance_m: float,
+) -> np.ndarray:
+    """Points moved out to ``distance_m`` from the nearest polygon vertex closer than that.
+
+    Constant-strength source panels have log singularities at their ends, so the discrete
+    field close to a body's vertex is dominated by them: at a vertex the flow along both edges
+    converges on (a rear stagnation point), it points into the vertex from both sides instead of
+    leaving it. A point closer than ``distance_m`` to a vertex of a polygon other than its own is
+    moved to that distance along the direction from the vertex to the point (along the
+    vertex's outward bisector if the point is on the vertex), unless the moved point would lie
+    inside a polygon other than its own, or the point already does.
+
+    Args:
+        points: (n, 2) points, metres.
+        polygons: CCW polygons, metres.
+        own: (n,) index of each point's own polygon, skipped for it (-1: none).
+        distance_m: probe distance, metres.
+
+    Returns:
+        (n, 2) points, metres; rows not moved are the input's.
+    """
+    points = np.asarray(points, dtype=float)
+    out = points.copy()
+    if len(points) == 0 or not polygons or distance_m <= 0.0:
+        return out
+    counts = np.array([len(p) for p in polygons])
+    vertices = np.concatenate(polygons)
+    owner = np.repeat(np.arange(len(polygons)), counts)
+    found = scipy.spatial.cKDTree(vertices).query_ball_point(points, distance_m)
+    rows, nearest = [], []
+    for row, hits in enumerate(found):
+        hits = [h for h in hits if owner[h] != own[row]]
+        if hits:
+            gaps = np.hypot(*(vertices[hits] - points[row]).T)
+            rows.append(row)
+            nearest.append(hits[int(np.argmin(gaps))])
+    if not rows:
+        return out
+    rows_a, vertex = np.array(rows), np.array(nearest)
+    offset = points[rows_a] - vertices[vertex]
+    length = np.hypot(offset[:, 0], offset[:, 1])
+    # On the vertex: its outward bisector (the two edges' outward normals summed).
+    offsets = np.cumsum(counts) - counts
+    local = vertex - offsets[owner[vertex]]
+    k = counts[owner[vertex]]
+    previous = vertices[offsets[owner[vertex]] + (local - 1) % k]
+    following = vertices[offsets[owner[vertex]] + (local + 1) % k]
+    bisector = (vertices[vertex] - previous) / np.maximum(
+        np.hypot(*(vertices[vertex] - previous).T), 1e-300
+    )[:, None] - (following - vertices[vertex]) / np.maximum(
+        np.hypot(*(following - vertices[vertex]).T), 1e-300
+    )[:, None]
+    direction = np.where(
+        (length > 1e-9)[:, None], offset / np.maximum(length, 1e-300)[:, None], bisector
+    )
+    direction /= np.maximum(np.hypot(direction[:, 0], direction[:, 1]), 1e-300)[:, None]
+    probes = vertices[vertex] + distance_m * direction
+    candidates = np.concatenate([points[rows_a], probes])
+    pairs = containing_bodies(candidates, list(polygons))
+    owners = np.concatenate([own[rows_a], own[rows_a]])
+    pairs = pairs[pairs[:, 1] != owners[pairs[:, 0]]]
+    blocked = np.zeros(len(candidates), dtype=bool)
+    blocked[pairs[:, 0]] = True
+    ok = ~blocked[: len(rows_a)] & ~blocked[len(rows_a) :]
+    out[rows_a[ok]] = probes[ok]
+    return out
