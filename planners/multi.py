@@ -54,7 +54,6 @@ from panelnav.planners.geometry import (
     segments_clear_of_bodies,
     signed_area,
     vertex_means,
-    vertex_probe_points,
 )
 from panelnav.planners.local_fields import (
     exact_sets,
@@ -450,16 +449,11 @@ class PanelMethodPlanner:
             )
             self._goal_proxied[solved] = proxied
         self._last_build = (bodies, np.array(body_robot, dtype=int), robot_body, solved, goals)
-        positions = snap.positions[solved]
-        if cfg.vertex_probe_m > 0:
-            positions = vertex_probe_points(
-                positions, bodies, robot_body[solved], cfg.vertex_probe_m
-            )
         problem = field_problem(
             bodies,
             np.array(body_robot, dtype=int),
             robot_body[solved],
-            positions,
+            snap.positions[solved],
             goals,
             cfg.uniform_speed,
             cfg.goal_strength,
@@ -740,7 +734,7 @@ class PanelMethodPlanner:
         own = robot_body[solved[asked]]
         own = np.where(own >= 0, remap[np.maximum(own, 0)], -1)
         problem = problem_on_bodies(
-            cycle_problem, keep, own, cycle_problem.positions[asked], goals[asked]
+            cycle_problem, keep, own, snap.positions[solved[asked]], goals[asked]
         )
         reduced = None
         if cfg.solver == "block" and self._cycle is not None:

@@ -45,7 +45,6 @@ _MODE_DEFAULTS: dict[str, dict[str, Any]] = {
         "symmetry_rel_tol": 0.03,
         "low_speed_hold_fraction": 0.25,
         "escape_from_inside": True,
-        "vertex_probe_m": 0.04,
         "goal_proxy_margin_m": 0.05,
         "yield_angle_deg": 60.0,
         "moving_lookahead_s": 1.0,
@@ -67,7 +66,6 @@ _MODE_DEFAULTS: dict[str, dict[str, Any]] = {
         "symmetry_rel_tol": 0.0,
         "low_speed_hold_fraction": 0.0,
         "escape_from_inside": False,
-        "vertex_probe_m": 0.0,
         "goal_proxy_margin_m": 0.0,
         "moving_lookahead_s": 0.0,
         "dodge_moving_obstacles": False,
@@ -149,13 +147,6 @@ class PanelConfig:
     escape_from_inside: bool | None = None
     """A robot whose position lies inside another body moves towards the nearest point of its
     field's boundary (robust), where the field is meaningless."""
-    vertex_probe_m: float | None = None
-    """A robot closer than this to a vertex of another body follows its field where it is this
-    far from the vertex (along the line from the vertex through the robot), metres (robust
-    0.04, paper 0: off; see :func:`~panelnav.planners.geometry.vertex_probe_points`). Close to a
-    vertex the constant-strength panels' log singularities dominate the discrete field: at a
-    body's rear vertex the flow along both edges converges and points into the vertex from
-    either side, and a robot there steps to and fro across it for ever."""
     goal_proxy_margin_m: float | None = None
     """When every driving robot would hold and some goals are covered by active robots' bodies
     (swaps: each goal is another robot's start), those goals are moved this far outside the
@@ -249,7 +240,6 @@ class PanelConfig:
             "symmetry_rel_tol",
             "goal_proxy_margin_m",
             "moving_lookahead_s",
-            "vertex_probe_m",
             "final_approach_m",
             "final_approach_margin_m",
         ):

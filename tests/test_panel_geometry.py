@@ -25,7 +25,6 @@ from panelnav.planners.geometry import (
     signed_area,
     split_segments,
     union_boundary_panels,
-    vertex_probe_points,
 )
 
 
@@ -414,36 +413,3 @@ def test_containing_bodies_with_many_bodies_matches_the_dense_box_test(
         geometry._DENSE_BOX_TEST_PAIRS = limit
     assert len(found) > minimum
     np.testing.assert_array_equal(found, dense)
-
-
-def test_vertex_probes_move_points_near_a_vertex_out_to_the_probe_distance() -> None:
-    body = square(0.0, 0.0, 0.5)
-    far_body = square(5.0, 5.0, 0.5)
-    corner = np.array([0.5, 0.5])
-    offsets = np.array(
-        [
-            [0.01, 0.02],  # near the corner: moved out along the same line
-            [0.0, 0.0],  # on the corner: along its outward bisector
-            [-0.5, 0.2],  # at (0, 0.7), near no vertex: unchanged
-            [0.005, 0.0],  # near the corner of its own body: unchanged
-        ]
-    )
-    points = corner + offsets
-    own = np.array([-1, -1, -1, 0])
-    probes = vertex_probe_points(points, [body, far_body], own, 0.04)
-    direction = (points[0] - corner) / np.linalg.norm(points[0] - corner)
-    np.testing.assert_allclose(probes[0], corner + 0.04 * direction, atol=1e-12)
-    np.testing.assert_allclose(probes[1], corner + 0.04 * np.array([1.0, 1.0]) / math.sqrt(2.0))
-    np.testing.assert_array_equal(probes[2:], points[2:])
-
-
-def test_vertex_probes_stay_put_where_the_probe_or_the_point_is_inside_another_body() -> None:
-    body = square(0.0, 0.0, 0.5)
-    # A second body right beside the corner covers where the probe would go.
-    beside = np.array([[0.52, 0.45], [0.8, 0.45], [0.8, 0.8], [0.52, 0.8]])
-    point = np.array([[0.51, 0.51]])
-    probes = vertex_probe_points(point, [body, beside], np.array([-1]), 0.04)
-    np.testing.assert_array_equal(probes, point)
-    inside = np.array([[0.49, 0.49]])
-    np.testing.assert_array_equal(vertex_probe_points(inside, [body], np.array([-1]), 0.04), inside)
-    assert vertex_probe_points(np.zeros((0, 2)), [body], np.zeros(0, int), 0.04).shape == (0, 2)

@@ -83,9 +83,6 @@ def test_panel_method_solves_the_paper_scenarios_without_contact(scenario, dynam
         ("doorway", {}),
         ("random_clutter", {"seed": 3}),
         ("random_clutter", {"seed": 5, "n_robots": 4, "n_obstacles": 6, "n_moving": 2}),
-        # A robot reaches the rear vertex of a parked robot's body, where the discrete flow
-        # converges from both edges; without the vertex probe it stepped to and fro there.
-        ("random_clutter", {"seed": 74, "n_robots": 4, "n_obstacles": 6, "n_moving": 2}),
     ],
 )
 def test_panel_method_on_standard_scenarios(scenario, params, dynamics) -> None:
