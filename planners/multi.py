@@ -565,15 +565,15 @@ class PanelMethodPlanner:
         stagnant = moving & ~snapped & ~held & ~final & ~escaped_inside & field_ok
         stagnant &= speed < cfg.stagnation_speed_ratio * cfg.uniform_speed
         normal = moving & ~snapped & ~held & ~final & ~escaped_inside & ~stagnant & field_ok
-        yielded = np.zeros(n, dtype=bool)
-        if cfg.yield_angle_deg is not None and np.any(normal):
-            yielded = self._passage_yield(snap, problem, u, normal)
-            normal &= ~yielded
-            held |= yielded
         drive, drive_speed = u, speed
         wall_slide = np.zeros(n, dtype=bool)
         if cfg.walls_limit_u_max and snap.arena is not None and np.any(normal):
             drive, drive_speed, wall_slide = self._wall_limited_field(u, speed, normal, snap)
+        yielded = np.zeros(n, dtype=bool)
+        if cfg.yield_angle_deg is not None and np.any(normal):
+            yielded = self._passage_yield(snap, problem, u, normal, drive_speed)
+            normal &= ~yielded
+            held |= yielded
         scale, symmetry_slowed = _symmetry_factors(drive_speed, normal, cfg.symmetry_rel_tol)
 
         in_u_max = normal.copy()
@@ -669,7 +669,12 @@ class PanelMethodPlanner:
         )
 
     def _passage_yield(
-        self, snap: _Snapshot, cycle_problem: FieldProblem, u: np.ndarray, candidates: np.ndarray
+        self,
+        snap: _Snapshot,
+        cycle_problem: FieldProblem,
+        u: np.ndarray,
+        candidates: np.ndarray,
+        drive_speed: np.ndarray,
     ) -> np.ndarray:
         """Robots that should wait because a passage on their way is blocked for now.
 
@@ -684,9 +689,16 @@ class PanelMethodPlanner:
         yield, so the passage always clears. The fields without the blockers keep the cycle's
         edge pieces (:func:`~panelnav.planners.fields.problem_on_bodies`): the cuts the
         blockers made in the walls stay, as in the local solver's re-solve.
+
+        Only robots that could drive are tested, fastest first (``drive_speed`` (n,), the
+        field speed the normalisation sees): with the low-speed hold, a robot slower than
+        ``low_speed_hold_fraction * (1 - symmetry_rel_tol)`` times the fastest robot that does
+        not yield is held whatever its test says, and so is every robot of a symmetry group it
+        could join. The plan is the same as with every candidate tested; only such robots'
+        ``yielded`` diagnostic reads False (they are ``held``).
         """
         cfg = self.config
-        bodies, body_robot, robot_body, solved, goals = self._last_build
+        bodies, body_robot = self._last_build[:2]
         n_obstacles = len(snap.obstacles)
         static = np.arange(min(snap.n_static, n_obstacles))
         movers = [b for b in range(snap.n_static, n_obstacles)]
@@ -709,16 +721,48 @@ class PanelMethodPlanner:
         if len(blocking) == 0:
             return np.zeros(len(u), dtype=bool)
         blocking_robots = body_robot[blocking]
+        blockers = candidates & np.isin(np.arange(len(u)), blocking_robots)
+        candidates = candidates & ~blockers
+        local = self.last_local if cfg.solver == "local" else None
+        hold = cfg.low_speed_hold_fraction * (1.0 - cfg.symmetry_rel_tol)
+        yielded = np.zeros(len(u), dtype=bool)
+        tested = np.zeros(len(u), dtype=bool)
+        while True:
+            # u_max is at least the speed of the fastest robot known to keep driving
+            # (blockers never yield): slower robots than ``hold`` times that are held anyway.
+            kept = blockers | (tested & ~yielded)
+            bound = drive_speed[kept].max() if np.any(kept) else 0.0
+            need = candidates & ~tested & (drive_speed >= hold * bound)
+            if not np.any(need):
+                return yielded
+            # The fastest first: if one of them keeps driving, the rest need no test.
+            ask = need & (drive_speed >= hold * drive_speed[need].max())
+            yielded |= self._yields_among(snap, cycle_problem, u, ask, blocking, local)
+            tested |= ask
+
+    def _yields_among(
+        self,
+        snap: _Snapshot,
+        cycle_problem: FieldProblem,
+        u: np.ndarray,
+        candidates: np.ndarray,
+        blocking: np.ndarray,
+        local: tuple[FieldProblem, Any, Any] | None,
+    ) -> np.ndarray:
+        """(n,) which ``candidates`` (none of them blocking) yield to the ``blocking``
+        bodies; ``local``: the local solver's cycle (problem, setup, exact sets)."""
+        cfg = self.config
+        bodies, body_robot, robot_body, solved, goals = self._last_build
+        blocking_robots = body_robot[blocking]
         asked = candidates[solved].copy()
-        asked &= ~np.isin(solved, blocking_robots[blocking_robots >= 0])
         if cfg.solver == "local" and np.any(asked) and np.all(blocking_robots >= 0):
             # Blocking bodies are in every local field's obstacle block; the fields whose
             # exact part reaches as far as one of them are solved again without them.
-            problem, setup, exact = self.last_local
+            problem, setup, exact = local
             asked &= within_reach(problem, setup, exact, blocking)
             if not np.any(asked):
                 return np.zeros(len(u), dtype=bool)
-            return self._detours(u, solved, asked, self._local_without(asked, blocking))
+            return self._detours(u, solved, asked, self._local_without(asked, blocking, local))
         keep = np.setdiff1d(np.arange(len(bodies)), blocking)
         if cfg.solver == "local" and np.any(asked):
             near, radii = self._near_exactly(snap, solved, [bodies[b] for b in blocking])
@@ -743,10 +787,13 @@ class PanelMethodPlanner:
             reduced = self.solve(problem, self._cycle_factor)
         return self._detours(u, solved, asked, reduced.velocity)
 
-    def _local_without(self, asked: np.ndarray, blocking: np.ndarray) -> np.ndarray:
+    def _local_without(
+        self, asked: np.ndarray, blocking: np.ndarray, local: tuple[FieldProblem, Any, Any]
+    ) -> np.ndarray:
         """(c, 2) the local solver's fields of the ``asked`` solved robots with the robot
-        bodies ``blocking`` left out, on this cycle's problem and setup (no rebuild)."""
-        problem, setup, (near, goal) = self.last_local
+        bodies ``blocking`` left out, on this cycle's problem, setup and exact sets ``local``
+        (no rebuild)."""
+        problem, setup, (near, goal) = local
         subset = replace(
             problem,
             robot_body=problem.robot_body[asked],

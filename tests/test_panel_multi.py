@@ -486,11 +486,13 @@ def test_passage_fields_from_the_cycle_inverse_match_fresh_solves(
         return batch
 
     snapshot = layout()
+    # Without the low-speed hold every robot is tested, however slow.
+    config = PanelConfig.robust(low_speed_hold_fraction=0.0)
     monkeypatch.setattr(multi, "solve_fields_reduced", counted)
-    result = PanelMethodPlanner(PanelConfig.robust()).plan(snapshot)
+    result = PanelMethodPlanner(config).plan(snapshot)
     assert used and used[-1]
     monkeypatch.setattr(multi, "solve_fields_reduced", lambda *args, **kwargs: None)
-    fresh = PanelMethodPlanner(PanelConfig.robust()).plan(snapshot)
+    fresh = PanelMethodPlanner(config).plan(snapshot)
     np.testing.assert_array_equal(result.diagnostics["yielded"], fresh.diagnostics["yielded"])
     np.testing.assert_allclose(result.velocities, fresh.velocities, rtol=0, atol=1e-12)
 
@@ -501,8 +503,11 @@ def test_a_robot_waits_for_a_passage_another_robot_blocks(solver: str, extra: in
     # Robot 0's inflated body closes the gap, so robot 1's field routes round the far end of
     # the wall; without robot 0 it would go through: robot 1 yields. Robot 0 (the blocker)
     # never yields; robot 2's way does not use the gap, so it does not yield.
+    # Robot 1 is slow beside robot 0, whose goal is close: with the low-speed hold it would be
+    # held anyway and is not tested (see the next test), so the hold is off here.
     kwargs = {"local_neighbours": 4, "local_goal_neighbours": 2} if solver == "local" else {}
-    planner = PanelMethodPlanner(PanelConfig.robust(solver=solver, **kwargs))
+    config = PanelConfig.robust(solver=solver, low_speed_hold_fraction=0.0, **kwargs)
+    planner = PanelMethodPlanner(config)
     result = planner.plan(_blocked_gap_snapshot(extra))
     yielded = result.diagnostics["yielded"]
     assert yielded[1] and not yielded[0] and not yielded[2]
@@ -516,6 +521,42 @@ def test_a_robot_waits_for_a_passage_another_robot_blocks(solver: str, extra: in
         static=snapshot.static_polygons,
     )
     assert not planner.plan(moved).diagnostics["yielded"].any()
+
+
+@pytest.mark.parametrize("solver", ["block", "local"])
+@pytest.mark.parametrize(
+    "layout",
+    [
+        _bench_layout,
+        lambda: _blocked_gap_snapshot(0),
+        lambda: _blocked_gap_snapshot(14),
+        _gap_blocked_by_a_mover,
+    ],
+)
+def test_testing_only_robots_that_could_drive_leaves_the_plan_unchanged(
+    solver: str, layout, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # The passage test asks only robots fast enough to drive past the low-speed hold. Giving
+    # every robot the same speed there makes it test them all; the plan must not change.
+    import panelnav.planners.multi as multi
+
+    snapshot = layout()
+    config = PanelConfig.robust(solver=solver)
+    lazy = PanelMethodPlanner(config).plan(snapshot)
+    tested = []
+    original = multi.PanelMethodPlanner._passage_yield
+
+    def every_robot(self, snap, problem, u, candidates, drive_speed):
+        tested.append(int(candidates.sum()))
+        return original(self, snap, problem, u, candidates, np.ones_like(drive_speed))
+
+    monkeypatch.setattr(multi.PanelMethodPlanner, "_passage_yield", every_robot)
+    full = PanelMethodPlanner(config).plan(snapshot)
+    assert tested and tested[0] > 0
+    np.testing.assert_array_equal(lazy.velocities, full.velocities)
+    np.testing.assert_array_equal(lazy.diagnostics["held"], full.diagnostics["held"])
+    # A robot the lazy test skipped reads held, not yielded.
+    assert not np.any(lazy.diagnostics["yielded"] & ~full.diagnostics["yielded"])
 
 
 def crossing_end(positions, headings, driving: int) -> WorldSnapshot:
