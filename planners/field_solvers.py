@@ -449,6 +449,11 @@ def assemble_fields(
     return velocity, a_max, a, omega
 
 
+_NORM_CHUNK = 1 << 16
+"""Entries :func:`_one_norm` reads at once (512 kB): one elementwise pass per run, so longer
+runs than the influence kernels' cost fewer calls (0.11 against 0.18 ms for 417 panels)."""
+
+
 def _one_norm(matrix: np.ndarray) -> float:
     """``max_j Σ_i |a_ij|``, read in cache-sized runs of rows (no temporary of the matrix's
     size)."""
@@ -456,7 +461,7 @@ def _one_norm(matrix: np.ndarray) -> float:
         return 0.0
     by_rows = matrix.T if matrix.flags.f_contiguous else matrix  # column sums of matrix
     transposed = by_rows is not matrix
-    step = max(1, _INFLUENCE_CHUNK // by_rows.shape[1])
+    step = max(1, _NORM_CHUNK // by_rows.shape[1])
     buffer = np.empty((step, by_rows.shape[1]))
     sums = np.zeros(by_rows.shape[1]) if not transposed else np.zeros(len(by_rows))
     for first in range(0, len(by_rows), step):

@@ -151,7 +151,11 @@ def normalise_polygons(polygons: Sequence[object], name: str = "polygons") -> li
             step_ok & np.all(np.isfinite(stack), axis=(1, 2)) & (np.abs(area) > _AREA_TOLERANCE_M2)
         )
         if np.any(good) and size > 3:
-            good[good] = ~_crossing_edge_pairs(stack[good]).any(axis=1)
+            # A strictly convex polygon that winds once is simple: only the others are
+            # searched for crossing edges.
+            check = good & ~_strictly_convex_once(stack)
+            if np.any(check):
+                good[check] = ~_crossing_edge_pairs(stack[check]).any(axis=1)
         oriented = np.where((area > 0)[:, None, None], stack, stack[:, ::-1])
         for i, polygon in zip(rows[good].tolist(), oriented[good], strict=True):
             result[i] = polygon
@@ -159,6 +163,19 @@ def normalise_polygons(polygons: Sequence[object], name: str = "polygons") -> li
         r if r is not None else normalise_polygon(arrays[i], f"{name}[{i}]")
         for i, r in enumerate(result)
     ]
+
+
+def _strictly_convex_once(stack: np.ndarray) -> np.ndarray:
+    """(g,) whether each polygon of ``stack`` (g, k, 2) turns the same way at every vertex,
+    by a non-zero angle, and winds once round (exterior angles summing to ±2π): then no two
+    of its edges cross or touch."""
+    incoming = stack - np.roll(stack, 1, axis=1)
+    outgoing = np.roll(stack, -1, axis=1) - stack
+    cross = _cross2(incoming, outgoing)
+    dot = np.einsum("gki,gki->gk", incoming, outgoing)
+    same_sign = np.all(cross > 0.0, axis=1) | np.all(cross < 0.0, axis=1)
+    winding = np.abs(np.arctan2(cross, dot).sum(axis=1))
+    return same_sign & (np.abs(winding - 2.0 * math.pi) < 1e-6)
 
 
 def edge_turns(vertices: np.ndarray) -> np.ndarray:

@@ -136,10 +136,33 @@ class _Snapshot:
         return np.hypot(self.mover_velocities[:, 0], self.mover_velocities[:, 1]) > 0.0
 
 
+class _StaticCache:
+    """The static obstacles of the last snapshot, validated, with their wall extensions: they
+    rarely change between cycles, and validating them is a sizeable part of a small cycle."""
+
+    def __init__(self) -> None:
+        self.raw: list[np.ndarray] | None = None
+        self.key: tuple[Any, ...] = ()
+        self.statics: list[np.ndarray] = []
+        self.extensions: list[np.ndarray] = []
+
+    def matches(self, raw: list[Any], key: tuple[Any, ...]) -> bool:
+        if self.raw is None or key != self.key or len(raw) != len(self.raw):
+            return False
+        return all(
+            np.shape(r) == c.shape and np.array_equal(r, c)
+            for r, c in zip(raw, self.raw, strict=True)
+        )
+
+
 def _read_snapshot(
-    snapshot: Any, wall_extension_m: float = 3.0, lookahead_s: float = 0.0
+    snapshot: Any,
+    wall_extension_m: float = 3.0,
+    lookahead_s: float = 0.0,
+    cache: _StaticCache | None = None,
 ) -> _Snapshot:
-    """Validate the attributes the planner reads from a world snapshot."""
+    """Validate the attributes the planner reads from a world snapshot; ``cache`` keeps the
+    validated static obstacles (and their wall extensions) for the next call."""
     positions = _array(snapshot, "positions", (-1, 2))
     n = len(positions)
     sizes = _array(snapshot, "sizes", (n, 2))
@@ -155,7 +178,20 @@ def _read_snapshot(
         if value.shape != (n,):
             raise ValueError(f"snapshot.{name} must have shape ({n},), got {value.shape}")
     polygons = _array(snapshot, "robot_polygons", (n, -1, 2))
-    statics = normalise_polygons(list(snapshot.static_polygons), "snapshot.static_polygons")
+    raw_statics = list(snapshot.static_polygons)
+    walled = bool(getattr(snapshot, "walled", False))
+    arena = tuple(float(b) for b in _array(snapshot, "arena", (4,))) if walled else None
+    key = (arena, wall_extension_m)
+    if cache is not None and cache.matches(raw_statics, key):
+        statics, extensions = cache.statics, cache.extensions
+    else:
+        statics = normalise_polygons(raw_statics, "snapshot.static_polygons")
+        extensions = [] if arena is None else wall_extensions(statics, arena, wall_extension_m)
+        if cache is not None:
+            for polygon in (*statics, *extensions):
+                polygon.setflags(write=False)
+            cache.raw = [np.array(p, dtype=float) for p in raw_statics]
+            cache.key, cache.statics, cache.extensions = key, statics, extensions
     movers = normalise_polygons(list(snapshot.moving_polygons), "snapshot.moving_polygons")
     mover_centres = np.array([p.mean(axis=0) for p in movers]).reshape(-1, 2)
     velocities = np.zeros((len(movers), 2))
@@ -165,18 +201,12 @@ def _read_snapshot(
         movers = [
             swept_polygon(p, v * lookahead_s) for p, v in zip(movers, velocities, strict=True)
         ]
-    obstacles = (*statics, *movers)
     robot_velocities = np.zeros((n, 2))
     if getattr(snapshot, "velocities", None) is not None:
         robot_velocities = _array(snapshot, "velocities", (n, 2))
     dt = check_positive(snapshot.control_dt_s, "snapshot.control_dt_s")
-    arena = None
-    n_static = len(snapshot.static_polygons)
-    if getattr(snapshot, "walled", False):
-        arena = tuple(float(b) for b in _array(snapshot, "arena", (4,)))
-        extensions = wall_extensions(obstacles[:n_static], arena, wall_extension_m)
-        obstacles = (*obstacles[:n_static], *extensions, *obstacles[n_static:])
-        n_static += len(extensions)
+    n_static = len(statics) + len(extensions)
+    obstacles = (*statics, *extensions, *movers)
     return _Snapshot(
         positions,
         sizes,
@@ -389,6 +419,7 @@ class PanelMethodPlanner:
             raise ValueError(f"config must be a PanelConfig, got {type(self.config).__name__}")
         self._rng = np.random.default_rng(0)
         kernels.warm_up()
+        self._static_cache = _StaticCache()
         self._cycle_factor: PanelFactor | None = None
         self._cycle: BlockCycle | None = None
         self.last_factor: PanelFactor | None = None
@@ -505,7 +536,10 @@ class PanelMethodPlanner:
             Velocities (n, 2), world frame, m/s, and per-robot diagnostics.
         """
         snap = _read_snapshot(
-            snapshot, self.config.wall_extension_m, self.config.moving_lookahead_s
+            snapshot,
+            self.config.wall_extension_m,
+            self.config.moving_lookahead_s,
+            self._static_cache,
         )
         self._cycle_factor: PanelFactor | None = None
         self._cycle = None

@@ -100,6 +100,18 @@ def test_bad_polygons_in_a_stacked_batch_are_named() -> None:
         normalise_polygons(stack, "robots")
 
 
+def test_a_star_whose_turns_all_agree_is_still_rejected() -> None:
+    # A pentagram turns the same way at every vertex but winds twice: its edges cross.
+    angles = np.radians(90.0 + 144.0 * np.arange(5))
+    star = np.stack([np.cos(angles), np.sin(angles)], axis=1)
+    pentagon_angles = np.radians(90.0 + 72.0 * np.arange(5))
+    pentagon = np.stack([np.cos(pentagon_angles), np.sin(pentagon_angles)], axis=1)
+    for batch in ([pentagon, star[::-1]], np.stack([pentagon, star])):
+        with pytest.raises(ValueError, match=r"\[1\] is not a simple polygon"):
+            normalise_polygons(batch)
+    np.testing.assert_array_equal(normalise_polygons([pentagon])[0], pentagon)
+
+
 def test_batched_normalisation_matches_single() -> None:
     polys = [square(0, 0, 1), square(3, 0, 0.5)[::-1], L_SHAPE, L_SHAPE[::-1]]
     for batch, single in zip(normalise_polygons(polys), polys, strict=True):

@@ -971,3 +971,22 @@ def test_no_active_robot_plans_zero_velocities(mode: str, solver: str) -> None:
     active[2] = True
     velocities = planner.plan(dataclasses.replace(snapshot, active=active)).velocities
     assert np.hypot(*velocities[2]) > 0 and not velocities[~active].any()
+
+
+def test_a_planner_sees_static_obstacles_change_between_cycles() -> None:
+    # The validated static obstacles are kept from cycle to cycle; a changed obstacle (a new
+    # array, or the same array written in place) must be seen at once, walls included.
+    obstacle = box(-0.3, -0.5, 0.3, 0.5)
+    first = make_snapshot([[-1.5, 0.05]], [[1.5, 0.0]], static=[obstacle])
+    planner = PanelMethodPlanner(PanelConfig.robust())
+    before = planner.plan(first).velocities
+    moved = make_snapshot([[-1.5, 0.05]], [[1.5, 0.0]], static=[box(-0.3, 0.2, 0.3, 1.2)])
+    walled = WorldSnapshot(**{**moved.__dict__, "walled": True})
+    for snapshot in (moved, walled, first):
+        fresh = PanelMethodPlanner(PanelConfig.robust()).plan(snapshot).velocities
+        np.testing.assert_array_equal(planner.plan(snapshot).velocities, fresh)
+    in_place = first.static_polygons[0]
+    in_place[:, 1] += 0.7
+    fresh = PanelMethodPlanner(PanelConfig.robust()).plan(first).velocities
+    np.testing.assert_array_equal(planner.plan(first).velocities, fresh)
+    assert not np.allclose(fresh, before)
