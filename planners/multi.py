@@ -136,23 +136,46 @@ class _Snapshot:
         return np.hypot(self.mover_velocities[:, 0], self.mover_velocities[:, 1]) > 0.0
 
 
+def _static_obstacles(
+    raw: list[Any], arena: tuple[float, ...] | None, wall_extension_m: float
+) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """The snapshot's static obstacles validated (CCW) and, in a walled arena, their
+    extensions beyond the walls (:func:`wall_extensions`), metres."""
+    statics = normalise_polygons(raw, "snapshot.static_polygons")
+    extensions = [] if arena is None else wall_extensions(statics, arena, wall_extension_m)
+    return statics, extensions
+
+
 class _StaticCache:
-    """The static obstacles of the last snapshot, validated, with their wall extensions: they
-    rarely change between cycles, and validating them is a sizeable part of a small cycle."""
+    """:func:`_static_obstacles` of the last snapshot: static obstacles rarely change between
+    cycles, and validating them is a sizeable part of a small cycle. The input is compared by
+    value on every call; the results are read-only."""
 
     def __init__(self) -> None:
         self.raw: list[np.ndarray] | None = None
         self.key: tuple[Any, ...] = ()
-        self.statics: list[np.ndarray] = []
-        self.extensions: list[np.ndarray] = []
+        self.result: tuple[list[np.ndarray], list[np.ndarray]] = ([], [])
 
-    def matches(self, raw: list[Any], key: tuple[Any, ...]) -> bool:
-        if self.raw is None or key != self.key or len(raw) != len(self.raw):
-            return False
-        return all(
-            np.shape(r) == c.shape and np.array_equal(r, c)
-            for r, c in zip(raw, self.raw, strict=True)
+    def get(
+        self, raw: list[Any], arena: tuple[float, ...] | None, wall_extension_m: float
+    ) -> tuple[list[np.ndarray], list[np.ndarray]]:
+        key = (arena, wall_extension_m)
+        same = (
+            self.raw is not None
+            and key == self.key
+            and len(raw) == len(self.raw)
+            and all(
+                np.shape(r) == c.shape and np.array_equal(r, c)
+                for r, c in zip(raw, self.raw, strict=True)
+            )
         )
+        if not same:
+            statics, extensions = _static_obstacles(raw, arena, wall_extension_m)
+            for polygon in (*statics, *extensions):
+                polygon.setflags(write=False)
+            self.raw = [np.array(p, dtype=float) for p in raw]
+            self.key, self.result = key, (statics, extensions)
+        return self.result
 
 
 def _read_snapshot(
@@ -181,17 +204,10 @@ def _read_snapshot(
     raw_statics = list(snapshot.static_polygons)
     walled = bool(getattr(snapshot, "walled", False))
     arena = tuple(float(b) for b in _array(snapshot, "arena", (4,))) if walled else None
-    key = (arena, wall_extension_m)
-    if cache is not None and cache.matches(raw_statics, key):
-        statics, extensions = cache.statics, cache.extensions
+    if cache is not None:
+        statics, extensions = cache.get(raw_statics, arena, wall_extension_m)
     else:
-        statics = normalise_polygons(raw_statics, "snapshot.static_polygons")
-        extensions = [] if arena is None else wall_extensions(statics, arena, wall_extension_m)
-        if cache is not None:
-            for polygon in (*statics, *extensions):
-                polygon.setflags(write=False)
-            cache.raw = [np.array(p, dtype=float) for p in raw_statics]
-            cache.key, cache.statics, cache.extensions = key, statics, extensions
+        statics, extensions = _static_obstacles(raw_statics, arena, wall_extension_m)
     movers = normalise_polygons(list(snapshot.moving_polygons), "snapshot.moving_polygons")
     mover_centres = np.array([p.mean(axis=0) for p in movers]).reshape(-1, 2)
     velocities = np.zeros((len(movers), 2))
