@@ -72,12 +72,12 @@ def _planner(module: str, cls: str, name: str) -> Callable[[], Policy]:
     return factory
 
 
-def _panel(mode: str, name: str) -> Callable[[], Policy]:
+def _panel(mode: str, name: str, **config: Any) -> Callable[[], Policy]:
     def factory() -> Policy:
         try:
             from panelnav.planners.policy import PanelPolicy
 
-            policy = PanelPolicy(mode=mode)
+            policy = PanelPolicy(mode=mode, **config)
         except ImportError as error:
             raise PolicyError(
                 f"policy {name!r} needs panelnav.planners.multi, which cannot be imported: {error}"
@@ -98,6 +98,12 @@ register_policy(
     "panel-paper",
     _panel("paper", "panel-paper"),
     "panel method exactly as published (Fahimi et al. 2009)",
+    "panelnav.planners.multi",
+)
+register_policy(
+    "panel-mirrors",
+    _panel("robust", "panel-mirrors", wall_image_range_m=0.45),
+    "panel method, robust mode, arena walls as mirror lines (an option)",
     "panelnav.planners.multi",
 )
 register_policy(

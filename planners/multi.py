@@ -63,6 +63,12 @@ from panelnav.planners.local_fields import (
 )
 from panelnav.planners.panel_config import PanelConfig
 from panelnav.planners.panel_factor import PanelFactor
+from panelnav.planners.wall_images import (
+    blended_velocity,
+    mirrored_field,
+    probe_point,
+    wall_mirrors,
+)
 
 # ---------------------------------------------------------------------------------------------
 # The coordinator
@@ -91,7 +97,9 @@ class PanelPlanResult(PlanResult):
     - ``final_approach``: near its goal, held or inside by the inflation only, it drives
       straight to the goal because the way is physically clear;
     - ``wall_slide``: its field points mostly into an arena wall, so it slides along the wall
-      (see :attr:`PanelConfig.wall_slide_fraction`).
+      (see :attr:`PanelConfig.wall_slide_fraction`);
+    - ``wall_image_weight``: the weight, in [0, 1], of the fields solved with the nearby arena
+      walls as mirrors in the velocity it follows (see :attr:`PanelConfig.wall_image_range_m`).
     """
 
     def __getattr__(self, name: str) -> np.ndarray:
@@ -611,6 +619,12 @@ class PanelMethodPlanner:
             if np.any(blocked):
                 final = self._final_approaches(snap, blocked)
                 held &= ~final
+        u_free = u
+        image_weight = np.zeros(n)
+        mirrored = moving & ~snapped & ~held & ~final & ~inside & field_ok
+        if cfg.wall_image_range_m > 0 and snap.arena is not None and np.any(mirrored):
+            u, image_weight = self._wall_mirrored_fields(snap, problem, solved, u, mirrored)
+            speed = np.hypot(u[:, 0], u[:, 1])
         escaped_inside = moving & ~snapped & ~held & ~final & inside & cfg.escape_from_inside
         stagnant = moving & ~snapped & ~held & ~final & ~escaped_inside & field_ok
         stagnant &= speed < cfg.stagnation_speed_ratio * cfg.uniform_speed
@@ -621,7 +635,7 @@ class PanelMethodPlanner:
             drive, drive_speed, wall_slide = self._wall_limited_field(u, speed, normal, snap)
         yielded = np.zeros(n, dtype=bool)
         if cfg.yield_angle_deg is not None and np.any(normal):
-            yielded = self._passage_yield(snap, problem, u, normal, drive_speed)
+            yielded = self._passage_yield(snap, problem, u_free, normal, drive_speed)
             normal &= ~yielded
             held |= yielded
         scale, symmetry_slowed = _symmetry_factors(drive_speed, normal, cfg.symmetry_rel_tol)
@@ -710,6 +724,7 @@ class PanelMethodPlanner:
             "straight": straight,
             "final_approach": final,
             "wall_slide": wall_slide & ~held & ~dodged,
+            "wall_image_weight": image_weight,
         }
         return PanelPlanResult(
             velocities=velocities,
@@ -906,6 +921,100 @@ class PanelMethodPlanner:
         )
         return clear
 
+    def _wall_mirrored_fields(
+        self,
+        snap: _Snapshot,
+        problem: FieldProblem,
+        solved: np.ndarray,
+        u: np.ndarray,
+        robots: np.ndarray,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The selected robots' fields with the arena walls nearest to them as mirrors.
+
+        A selected robot whose free-space field leads into a wall within
+        ``wall_image_range_m`` of its mirror line
+        (:func:`~panelnav.planners.wall_images.wall_mirrors`) follows its field blended with
+        the field solved on the half-plane of that wall's line, which turns into the
+        quarter-plane of both nearest walls towards a corner
+        (:func:`~panelnav.planners.wall_images.blended_velocity`), on the cycle's panels; a
+        mirrored field that does not converge is not used. Fields with more than
+        ``wall_image_max_panels`` panels are left as they are.
+
+        Returns:
+            ``(u (n, 2) m/s, weight (n,))``: the velocities, and the weight of the mirrored
+            field in each.
+        """
+        cfg = self.config
+        out, weight = u.copy(), np.zeros(len(u))
+        field_of = np.full(len(u), -1)
+        field_of[solved] = np.arange(len(solved))
+        rows = np.flatnonzero(robots & (field_of >= 0))
+        fields = field_of[rows]
+        mirrors = wall_mirrors(
+            problem.positions[fields],
+            problem.goals[fields],
+            snap.circumradii[rows],
+            snap.arena,
+            cfg.wall_image_full_m,
+            cfg.wall_image_range_m,
+            u[rows],
+        )
+        near = np.flatnonzero(mirrors.weights > 0.0)
+        if len(near) == 0:
+            return out, weight
+        cycle = self._cycle
+        sets = cycle.sets if cycle is not None and cycle.problem is problem else None
+        sets = robot_panel_sets(problem) if sets is None else sets
+        alphas = problem.alphas
+        for r in near:
+            robot, k = rows[r], fields[r]
+            panels = sets.panels_of(k)
+            if panels.count > cfg.wall_image_max_panels:
+                continue
+            lines, inside = mirrors.lines[r], mirrors.inside[r]
+            corner = float(mirrors.corner[r])
+            half = (int(mirrors.primary[r]),)
+            mirrored = []
+            for axes, share in ((half, 1.0 - corner), ((0, 1), corner)):
+                if share <= 0.0:
+                    continue
+                field = mirrored_field(
+                    panels,
+                    problem.goals[k],
+                    alphas[k],
+                    cfg.uniform_speed,
+                    cfg.goal_strength,
+                    cfg.ratio,
+                    axes,
+                    lines,
+                    inside,
+                    cfg.condition_limit,
+                )
+                point = self._mirror_probe(problem, k, axes, lines, inside)
+                mirrored.append((field, point, share))
+            out[robot], weight[robot] = blended_velocity(
+                u[robot], mirrored, float(mirrors.weights[r])
+            )
+        return out, weight
+
+    @staticmethod
+    def _mirror_probe(
+        problem: FieldProblem,
+        k: int,
+        axes: tuple[int, ...],
+        lines: np.ndarray,
+        inside: np.ndarray,
+    ) -> np.ndarray:
+        """(2,) where field ``k`` mirrored across ``axes`` is read
+        (:func:`~panelnav.planners.wall_images.probe_point`): the robot's position when that
+        point lies inside another body of the field (a robot in a slot by the wall)."""
+        position = problem.positions[k]
+        point = probe_point(position, axes, lines, inside)
+        if np.array_equal(point, position):
+            return position
+        pairs = containing_bodies(point[None], problem.bodies)
+        return position if np.any(pairs[:, 1] != problem.robot_body[k]) else point
+
     def _wall_limited_field(
         self, u: np.ndarray, speed: np.ndarray, robots: np.ndarray, snap: _Snapshot
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -915,7 +1024,8 @@ class PanelMethodPlanner:
         scaled back to ``|u|``: the component into a wall within the buffer is removed, the
         part along it kept. Where that leaves less than ``wall_slide_fraction`` of ``|u|``,
         the robot slides along the wall at ``|u|`` instead (:meth:`_wall_slides`), when a way
-        along it serves. Other rows are returned unchanged.
+        along it serves (with the walls as mirrors, that is where the field runs into a
+        stagnation point on a wall or in a corner). Other rows are returned unchanged.
 
         Returns:
             ``(u, |u|, sliding)``: (n, 2) m/s, (n,) and (n,) bool.

@@ -183,6 +183,21 @@ class PanelConfig:
     outflow of nearby obstacles' sources has nowhere else to go."""
     wall_slide_lookahead_m: float = 0.3
     """Length of the stretch along the wall that must be free for a slide, metres."""
+    wall_image_range_m: float = 0.0
+    """A robot closer than this to the mirror line of an arena wall (the wall face moved in by
+    the robot's enclosing radius) whose free-space field leads into the wall follows its field
+    solved with that wall as a mirror (and the other axis's nearer wall faded in towards a
+    corner), blended with its free-space field (:mod:`~panelnav.planners.wall_images`),
+    metres (0: off, the default in both modes; 0.45 is the tested setting). On dense random
+    clutter it frees robots that slid along a wall for ever, but where the half- and
+    quarter-plane fields disagree a robot can step to and fro between them, and it cost one
+    of the 50 seeds of ``clutter50``, so it is an option (see the README)."""
+    wall_image_full_m: float = 0.15
+    """Within this distance of a mirror line the mirrored field alone is followed; between it and
+    ``wall_image_range_m`` the blend weight falls linearly to 0, metres."""
+    wall_image_max_panels: int = 400
+    """Fields with more panels than this are not mirrored (each mirrored field is a dense solve
+    of its own)."""
     wall_extension_m: float = 3.0
     """Static obstacles touching an arena wall are continued this far beyond it, metres (see
     :func:`wall_extensions`)."""
@@ -242,6 +257,8 @@ class PanelConfig:
             "moving_lookahead_s",
             "final_approach_m",
             "final_approach_margin_m",
+            "wall_image_range_m",
+            "wall_image_full_m",
         ):
             check_non_negative(getattr(self, name), name)
         for name in ("low_speed_hold_fraction", "escape_speed_fraction", "wall_slide_fraction"):
@@ -260,7 +277,7 @@ class PanelConfig:
             )
         if self.max_panel_length_m is not None:
             check_positive(self.max_panel_length_m, "max_panel_length_m")
-        for name in ("local_neighbours", "local_goal_neighbours"):
+        for name in ("local_neighbours", "local_goal_neighbours", "wall_image_max_panels"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 0:
                 raise ValueError(f"{name} must be an int >= 0, got {value!r}")

@@ -91,6 +91,23 @@ def test_panel_method_on_standard_scenarios(scenario, params, dynamics) -> None:
     assert contacts == [] and unconverged == 0
 
 
+DENSE_CLUTTER = {"n_robots": 6, "n_obstacles": 8, "n_moving": 1, "seed": 119}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("dynamics", ["holonomic", "unicycle"])
+def test_with_the_walls_as_mirrors_no_robot_slides_along_a_wall_for_ever(dynamics) -> None:
+    # Dense clutter seed 119: without the walls as mirror lines (the default) a robot slides
+    # to and fro along the bottom wall until the time limit; with them every robot arrives.
+    env, arrivals, contacts, unconverged, _ = run_panel(
+        "random_clutter", dynamics, config={"wall_image_range_m": 0.45}, **DENSE_CLUTTER
+    )
+    assert len(arrivals) == len(env.unwrapped.possible_agents)
+    assert contacts == [] and unconverged == 0
+    env, arrivals, _, _, _ = run_panel("random_clutter", dynamics, **DENSE_CLUTTER)
+    assert len(arrivals) < len(env.unwrapped.possible_agents)
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("scenario", ["paper_example_1", "crossing"])
 def test_the_local_solver_drives_the_scenarios_too(scenario) -> None:

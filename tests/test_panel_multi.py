@@ -697,8 +697,8 @@ def _cornered(static: list[np.ndarray]) -> WorldSnapshot:
 
 
 def test_a_robot_whose_field_points_into_a_corner_slides_along_a_wall() -> None:
-    # The obstacle between the robot and its goal pushes its field into the corner (walls
-    # are not panels): the wall limit alone leaves it creeping into the corner for ever.
+    # The obstacle between the robot and its goal pushes its field into the corner (walls are
+    # not panels): the wall limit alone leaves it creeping into the corner for ever.
     cornered = _cornered([box(-2.3, -2.3, -1.3, -1.3)])
     literal = PanelMethodPlanner(PanelConfig.robust(wall_slide_fraction=0.0)).plan(cornered)
     assert np.all(literal.velocities[0] < 0.0)  # into the corner
@@ -716,6 +716,59 @@ def test_a_robot_whose_field_points_into_a_corner_slides_along_a_wall() -> None:
     assert blocked.velocities[0, 0] > 0.19 and abs(blocked.velocities[0, 1]) < 0.01
     assert not blocked.wall_slide[0]
     assert PanelConfig.paper().wall_slide_fraction == 0.0
+
+
+MIRRORS = PanelConfig.robust(wall_image_range_m=0.45)
+"""The planner with the arena walls as mirror lines (an option, off by default)."""
+
+
+def test_with_the_walls_as_mirrors_a_corner_is_a_stagnation_point_the_slide_leaves() -> None:
+    # The same corner, the field solved on the quarter-plane of the two walls' mirror lines:
+    # its flow comes down the bisector into the corner and leaves along the walls, so on the
+    # bisector it leads into the corner, and the slide takes the robot up the left wall ...
+    planner = PanelMethodPlanner(MIRRORS)
+    mirrored = planner.plan(_cornered([box(-2.3, -2.3, -1.3, -1.3)]))
+    assert mirrored.wall_image_weight[0] == 1.0
+    np.testing.assert_allclose(mirrored.velocities[0], [0.0, 0.2], atol=1e-12)
+    assert mirrored.wall_slide[0] and not mirrored.held[0]
+    # ... and with an obstacle against the left wall closing that way, the partly mirrored
+    # field itself leads along the bottom wall, no slide needed.
+    blocked = planner.plan(_cornered([box(-2.3, -2.3, -1.3, -1.3), box(-3.0, -2.5, -2.6, -2.1)]))
+    assert 0.0 < blocked.wall_image_weight[0] < 1.0
+    assert blocked.velocities[0, 0] > 0.19 and abs(blocked.velocities[0, 1]) < 0.01
+    assert not blocked.wall_slide[0]
+    assert PanelConfig.paper().wall_image_range_m == PanelConfig().wall_image_range_m == 0.0
+
+
+def test_fields_away_from_the_walls_or_leading_away_from_them_are_not_mirrored() -> None:
+    # In a walled 6 m arena: robots in the open, one by the west wall driving away from it,
+    # one by the south wall whose goal lies by the same wall.
+    base = make_snapshot(
+        [(0.0, 0.0), (-2.8, 0.5), (1.0, -2.8), (1.5, 1.5)],
+        [(1.0, 2.0), (2.0, 0.5), (2.5, -2.7), (-1.0, -1.0)],
+        static=[box(-0.5, 0.8, 0.5, 1.2)],
+        max_speed=0.2,
+    )
+    walled = WorldSnapshot(**{**base.__dict__, "walled": True, "arena": (-3.0, -3.0, 3.0, 3.0)})
+    mirrored = PanelMethodPlanner(MIRRORS).plan(walled)
+    free = PanelMethodPlanner().plan(walled)
+    np.testing.assert_array_equal(mirrored.wall_image_weight, 0.0)
+    np.testing.assert_array_equal(mirrored.velocities, free.velocities)
+    # The same robot by the west wall, its field now leading into it (an obstacle east of
+    # it, the goal behind the obstacle): mirrored, its way runs along the wall at nearly full
+    # speed, where the free-space field, cut by the wall limit, crawls.
+    blocked = WorldSnapshot(
+        **{
+            **walled.__dict__,
+            "static_polygons": (box(-2.4, 0.0, -1.8, 1.0),),
+            "goals": np.array([(1.0, 2.0), (-1.0, 1.2), (2.5, -2.7), (-1.0, -1.0)]),
+        }
+    )
+    into = PanelMethodPlanner().plan(blocked)
+    along = PanelMethodPlanner(MIRRORS).plan(blocked)
+    assert into.wall_image_weight[1] == 0.0 and along.wall_image_weight[1] == 1.0
+    assert into.velocities[1, 1] < 0.1 < 0.15 < along.velocities[1, 1]
+    assert np.hypot(*along.velocities[1]) <= 0.2 + 1e-12
 
 
 def test_approach_to_a_moving_obstacles_path_is_limited_near_it() -> None:
