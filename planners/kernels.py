@@ -229,9 +229,74 @@ def log_ratio_and_angle(
     return log_ratio, beta
 
 
+_ATAN_COEFFICIENTS = (8.05374449538e-2, -1.38776856032e-1, 1.99777106478e-1, -3.33329491539e-1)
+"""Cephes' single-precision ``atan`` polynomial on ``[-tan(π/8), tan(π/8)]``, in ``t²``
+(highest power first): ``atan t ≈ t + t³ P(t²)``, relative error below 2e-7."""
+
+
+def _angle32(y: np.float32, x: np.float32) -> np.float32:
+    """``atan2(y, x)`` in single precision, with libm's signed zeros and infinities, by one
+    polynomial on ``[0, tan(π/8)]`` after folding the plane onto ``0 <= a <= 1``, ``a =
+    min(|x|, |y|) / max(|x|, |y|)``; within 3e-7 rad of the exact angle (about one float32
+    rounding unit of π)."""
+    if x != x or y != y:
+        return x + y
+    ax, ay = abs(x), abs(y)
+    big, small = max(ax, ay), min(ax, ay)
+    if big == 0.0:
+        a = np.float32(0.0)
+    elif ax == ay:
+        a = np.float32(1.0)  # also both infinite
+    else:
+        a = small / big
+    folded = a > np.float32(0.41421356)  # tan(π/8): atan a = π/4 + atan((a - 1)/(a + 1))
+    t = (a - np.float32(1.0)) / (a + np.float32(1.0)) if folded else a
+    z = t * t
+    p = np.float32(_ATAN_COEFFICIENTS[0])
+    for coefficient in _ATAN_COEFFICIENTS[1:]:
+        p = p * z + np.float32(coefficient)
+    r = p * z * t + t
+    if folded:
+        r += np.float32(math.pi / 4)
+    if ay > ax:
+        r = np.float32(math.pi / 2) - r
+    if math.copysign(1.0, x) < 0.0:
+        r = np.float32(math.pi) - r
+    return np.float32(math.copysign(r, y))
+
+
+@functools.cache
+def _angle32_ufunc() -> Callable[..., np.ndarray]:
+    """:func:`_angle32` as a compiled ufunc (float32 in, float32 out), or loaded from numba's
+    cache."""
+    return numba.vectorize(
+        ["float32(float32, float32)"], fastmath=_OPTIONS["fastmath"], cache=True
+    )(_angle32)
+
+
+def angle32(y: np.ndarray, x: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    """``atan2(y, x)`` of single-precision arrays, radians, broadcast like ``np.arctan2``.
+
+    numpy's float32 ``arctan2`` is not vectorised on every CPU (about 24 ns an element on
+    this project's benchmark machine); the compiled one takes about 1 ns, to within 3e-7 rad
+    (numpy's own is within 2.3e-7); signed zeros, infinities and NaN give what ``np.arctan2``
+    gives. ``out`` should not be one of the inputs: numpy then runs the compiled loop through
+    a buffer, about ten times as slowly. With the kernels disabled it is ``np.arctan2``.
+    """
+    if ENABLED:
+        # atan2 is defined everywhere (NaN in, NaN out), so an "invalid" flag can only come
+        # from the compiled loop evaluating both sides of a branch: not numpy's to report.
+        with np.errstate(invalid="ignore"):
+            if out is None:
+                return _angle32_ufunc()(y, x)
+            return _angle32_ufunc()(y, x, out=out)
+    return np.arctan2(y, x, out=out) if out is not None else np.arctan2(y, x)
+
+
 def warm_up() -> None:
     """Compile the kernels now (or load them from numba's cache), so that the first planning
     cycle is not timed with it: about 1 s once per machine, then a fraction of a second per
     process. Does nothing when the kernels are disabled or already loaded."""
     if ENABLED:
         _loops()
+        _angle32_ufunc()

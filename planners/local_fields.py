@@ -19,6 +19,7 @@ import scipy.sparse
 import scipy.sparse.csgraph
 import scipy.spatial
 
+from panelnav.planners import kernels
 from panelnav.planners.far_field import (
     KERNEL_CHUNK,
     _block_far,
@@ -409,7 +410,7 @@ def _entries(
     vx += vy
     ratio /= vx
     log_ratio = np.log(ratio, out=ratio)
-    beta = np.arctan2(cross, dot, out=cross)
+    beta = kernels.angle32(cross, dot, out=vx)  # vx is free; an output aliasing an input is slow
     scale = f32(1.0 / TWO_PI)
     tn = (tx * (0.5 * scale)) * nx  # t_j·n_i / 4π
     tn += (ty * (0.5 * scale)) * ny
@@ -577,7 +578,7 @@ def _panel_velocity_rows(
     rb = bx * bx
     rb += by * by
     log_ratio = f32(0.5) * np.log(np.where(mask, ra / rb, f32(1.0)))
-    angle = np.arctan2(ay * bx - ax * by, ax * bx + ay * by)
+    angle = kernels.angle32(ay * bx - ax * by, ax * bx + ay * by)
     # coefficient -(λ/2π) e^{-iθ} = scale λ (dx - i dy); log((z-A)/(z-B)) = log_ratio + i angle
     cr, ci = scale * dx, -scale * dy
     gr = cr * log_ratio - ci * angle

@@ -217,3 +217,35 @@ def test_compiled_signatures_are_fixed_and_of_any_layout() -> None:
     kernels.influence_entries(points, normals, starts, ends, np.empty((3, 8, 8), dtype=np.float32))
     kernels.log_ratio_and_angle(points[0], starts[0, ::2], ends[0, ::2])
     assert (batch.signatures, rows.signatures) == before
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1))
+def test_single_precision_angle_matches_arctan2(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    # Magnitudes over 14 decades, every quadrant, and pairs close to the folding lines
+    # (|x| = |y| and |y| = tan(π/8) |x|).
+    x = rng.standard_normal(4000) * np.exp(rng.uniform(-16.0, 16.0, 4000))
+    y = rng.standard_normal(4000) * np.exp(rng.uniform(-16.0, 16.0, 4000))
+    y[:1000] = x[:1000] * rng.choice([-1.0, 1.0], 1000) * (1.0 + rng.uniform(-1e-6, 1e-6, 1000))
+    y[1000:2000] = x[1000:2000] * math.tan(math.pi / 8) * (1.0 + rng.uniform(-1e-6, 1e-6, 1000))
+    x32, y32 = x.astype(np.float32), y.astype(np.float32)
+    angle = _with_kernels(True, kernels.angle32, y32, x32)
+    assert angle.dtype == np.float32
+    exact = np.arctan2(y32.astype(np.float64), x32.astype(np.float64))
+    assert np.max(np.abs(angle - exact)) <= 3e-7
+
+
+def test_single_precision_angle_special_values() -> None:
+    values = np.array([0.0, -0.0, 1.0, -1.0, np.inf, -np.inf, np.nan], dtype=np.float32)
+    y, x = np.meshgrid(values, values, indexing="ij")
+    angle = _with_kernels(True, kernels.angle32, y, x)
+    expected = np.arctan2(y, x)
+    np.testing.assert_array_equal(angle, expected)  # NaN where numpy gives NaN
+    assert np.array_equal(np.signbit(angle), np.signbit(expected))
+    # Broadcasting and ``out`` as for a ufunc; disabled, it is numpy's.
+    out = np.empty((7, 7), dtype=np.float32)
+    result = _with_kernels(True, kernels.angle32, values[:, None], values[None, :], out)
+    assert result is out
+    np.testing.assert_array_equal(out, expected)
+    np.testing.assert_array_equal(_with_kernels(False, kernels.angle32, y, x), expected)
