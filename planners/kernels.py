@@ -13,7 +13,9 @@ small angle and see almost equal end distances) skip ``atan2`` and ``log``:
   for ``|y| < 1/8`` the series of ``atanh`` to ``y¹⁷``, with the same bound. Writing
   ``r1² - r2²`` as ``L (2ξ - L)`` also avoids the cancellation of the plain difference.
 
-Both agree with the numpy forms to a few rounding units (the tests hold them to 1e-13 of the
+Each row of entries takes two passes: the series for every panel, in a loop without branches
+that LLVM vectorises, then the exact forms for the panels too near for the series. Both agree
+with the numpy forms to a few rounding units (the tests hold them to 1e-13 of the
 largest entry). Everything is computed in float64 and stored in the dtype of ``out``. Points
 on a panel (``η = 0`` between its ends) get the outside limit ``β = +π``, as in numpy.
 
@@ -96,6 +98,26 @@ def _log_ratio_angle(
     return log_ratio, beta
 
 
+def _far_log_ratio_angle(
+    px: float, py: float, ax: float, ay: float, tx: float, ty: float, length: float
+) -> tuple[float, float, bool]:
+    """:func:`_log_ratio_angle` by the two series alone, without a branch (so that a loop of
+    it vectorises), and whether both series apply (else the values are to be discarded)."""
+    rx = px - ax
+    ry = py - ay
+    xi = rx * tx + ry * ty
+    eta = rx * ty - ry * tx
+    eta_sq = eta * eta
+    shifted = xi - length
+    across = eta * length
+    along = xi * shifted + eta_sq
+    beta = _odd_series(across / along, -1.0)
+    y = length * (xi + xi - length) / ((xi * xi + eta_sq) + (shifted * shifted + eta_sq))
+    log_ratio = 2.0 * _odd_series(y, 1.0)
+    far = (along > abs(across) / FAR_ANGLE) & (abs(y) < FAR_RATIO)
+    return log_ratio, beta, far
+
+
 def _influence_batch(
     px: np.ndarray,
     py: np.ndarray,
@@ -109,20 +131,52 @@ def _influence_batch(
     out: np.ndarray,
 ) -> None:
     """``out[b, i, j] = J_ij`` of batch ``b`` (spec §1: ``(1/2π) [ln(r1/r2) t_j·n_i + β
-    n_j·n_i]``): targets ``(p, n)`` (B, T), sources ``(A, t, L)`` (B, S)."""
+    n_j·n_i]``): targets ``(p, n)`` (B, T), sources ``(A, t, L)`` (B, S).
+
+    Each row in two passes over contiguous copies of the batch's sources: the series for
+    every panel (a loop without branches, which vectorises), then :func:`_log_ratio_angle`
+    for the panels too near for them (a tenth of them in the benchmark's layouts); the same
+    operations per entry as one branching pass, so the same bits.
+    """
     inv_4pi = 1.0 / (4.0 * math.pi)
     inv_2pi = 1.0 / (2.0 * math.pi)
+    count = out.shape[2]
+    sx, sy, stx, sty, sl = (
+        np.empty(count),
+        np.empty(count),
+        np.empty(count),
+        np.empty(count),
+        np.empty(count),
+    )
+    row = np.empty(count)
+    far = np.empty(count, dtype=np.bool_)
     for b in range(out.shape[0]):
+        for j in range(count):
+            sx[j], sy[j], stx[j], sty[j], sl[j] = (
+                ax[b, j],
+                ay[b, j],
+                tx[b, j],
+                ty[b, j],
+                length[b, j],
+            )
         for i in range(out.shape[1]):
             pxi, pyi, nxi, nyi = px[b, i], py[b, i], nx[b, i], ny[b, i]
-            for j in range(out.shape[2]):
-                txj, tyj = tx[b, j], ty[b, j]
-                log_ratio, beta = _log_ratio_angle(
-                    pxi, pyi, ax[b, j], ay[b, j], txj, tyj, length[b, j]
+            for j in range(count):
+                log_ratio, beta, far[j] = _far_log_ratio_angle(
+                    pxi, pyi, sx[j], sy[j], stx[j], sty[j], sl[j]
                 )
-                out[b, i, j] = (nxi * txj + nyi * tyj) * (log_ratio * inv_4pi) + (
-                    nxi * tyj - nyi * txj
+                row[j] = (nxi * stx[j] + nyi * sty[j]) * (log_ratio * inv_4pi) + (
+                    nxi * sty[j] - nyi * stx[j]
                 ) * (beta * inv_2pi)
+            for j in range(count):
+                if not far[j]:
+                    log_ratio, beta = _log_ratio_angle(
+                        pxi, pyi, sx[j], sy[j], stx[j], sty[j], sl[j]
+                    )
+                    row[j] = (nxi * stx[j] + nyi * sty[j]) * (log_ratio * inv_4pi) + (
+                        nxi * sty[j] - nyi * stx[j]
+                    ) * (beta * inv_2pi)
+                out[b, i, j] = row[j]
 
 
 def _log_ratio_angle_rows(
@@ -136,12 +190,33 @@ def _log_ratio_angle_rows(
     log_ratio: np.ndarray,
     beta: np.ndarray,
 ) -> None:
-    """``ln(r1/r2)`` and ``β`` of every panel (m,) at every point (n,), into (n, m) arrays."""
+    """``ln(r1/r2)`` and ``β`` of every panel (m,) at every point (n,), into (n, m) arrays, in
+    the two passes of :func:`_influence_batch`."""
+    count = log_ratio.shape[1]
+    sx, sy, stx, sty, sl = (
+        np.empty(count),
+        np.empty(count),
+        np.empty(count),
+        np.empty(count),
+        np.empty(count),
+    )
+    for j in range(count):
+        sx[j], sy[j], stx[j], sty[j], sl[j] = ax[j], ay[j], tx[j], ty[j], length[j]
+    row_log, row_beta = np.empty(count), np.empty(count)
+    far = np.empty(count, dtype=np.bool_)
     for i in range(log_ratio.shape[0]):
-        for j in range(log_ratio.shape[1]):
-            lr, angle = _log_ratio_angle(px[i], py[i], ax[j], ay[j], tx[j], ty[j], length[j])
-            log_ratio[i, j] = 0.5 * lr
-            beta[i, j] = angle
+        pxi, pyi = px[i], py[i]
+        for j in range(count):
+            row_log[j], row_beta[j], far[j] = _far_log_ratio_angle(
+                pxi, pyi, sx[j], sy[j], stx[j], sty[j], sl[j]
+            )
+        for j in range(count):
+            if not far[j]:
+                row_log[j], row_beta[j] = _log_ratio_angle(
+                    pxi, pyi, sx[j], sy[j], stx[j], sty[j], sl[j]
+                )
+            log_ratio[i, j] = 0.5 * row_log[j]
+            beta[i, j] = row_beta[j]
 
 
 _OPTIONS = {"fastmath": {"contract"}, "error_model": "numpy", "cache": True, "nogil": True}
@@ -149,6 +224,7 @@ _OPTIONS = {"fastmath": {"contract"}, "error_model": "numpy", "cache": True, "no
 if AVAILABLE:
     _odd_series = numba.njit(inline="always", **_OPTIONS)(_odd_series)
     _log_ratio_angle = numba.njit(inline="always", **_OPTIONS)(_log_ratio_angle)
+    _far_log_ratio_angle = numba.njit(inline="always", **_OPTIONS)(_far_log_ratio_angle)
 
 
 @functools.cache
@@ -157,11 +233,12 @@ def _loops() -> tuple[Callable[..., None], Callable[..., None]]:
     inputs of any memory layout and float64 or float32 output (the plain Python loops when
     numba is missing).
 
-    The signatures are explicit, so no call compiles another specialisation, and they declare
-    layout ``A`` (any strides) even though callers pass contiguous arrays: for arrays typed
-    C-contiguous LLVM vectorises the inner loop by evaluating both branches (series and
-    ``atan2``/``log``) in every lane, which made the 417-panel matrix take 4.6 ms instead of
-    2.7 ms.
+    The signatures are explicit, so no call compiles another specialisation, and declare
+    layout ``A`` (any strides): the loops run over contiguous copies of the sources, so the
+    inputs' strides do not matter. One loop that branched per entry between the series and
+    ``atan2``/``log`` took 2.7 ms for the 417-panel matrix of the benchmark (typed
+    C-contiguous, LLVM vectorised it by evaluating both branches in every lane: 4.6 ms); the
+    two passes take 1.9 ms, to the same bits.
     """
     if not AVAILABLE:
         return _influence_batch, _log_ratio_angle_rows
