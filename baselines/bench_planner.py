@@ -11,7 +11,9 @@ robots 0.20 × 0.15 m with random headings, robust configuration. For every size
 - ``naive plan``: the same full cycle with the naive solver (dense LU per robot, the
   passage-yield test's second solve included), so that ``naive plan / plan`` compares like
   with like;
-- ``local``: a full cycle with the neighbour + far-field approximation.
+- ``local``: a full cycle with the neighbour + far-field approximation;
+- with compiled kernels, also the naive solve with the numpy kernels (the naive solve of spec
+  §4, whose matrices are built by elementwise numpy passes), printed after the table.
 
 It also reports the approximation's direction error against the exact field, over the fields
 the planner follows, over those whose goal is not against another body
@@ -302,6 +304,16 @@ def goal_against_body(problem: FieldProblem, batch: FieldBatch) -> np.ndarray:
     return np.isfinite(lkw) & (np.abs(lkw) > g)
 
 
+def _with_numpy_kernels(function: Callable[..., Any], *args: Any) -> Any:
+    """``function(*args)`` with the numpy forms of the influence kernels."""
+    enabled = kernels.ENABLED
+    kernels.ENABLED = False
+    try:
+        return function(*args)
+    finally:
+        kernels.ENABLED = enabled
+
+
 def _thread_note() -> str:
     with contextlib.suppress(ImportError):
         import threadpoolctl  # type: ignore[import-not-found]
@@ -368,6 +380,7 @@ def _run(args: Args) -> None:
     )
     print(header)
     print("-" * len(header))
+    numpy_naive: list[tuple[int, float, float, float]] = []
     for n in sorted(set(args.sizes) | set(args.approx_sizes)):
         # Seeded by size, so that timing a subset of the sizes times the same layouts.
         snapshot = random_layout(n, np.random.default_rng([args.seed, n]))
@@ -385,8 +398,15 @@ def _run(args: Args) -> None:
                 naive_repeats = args.repeats if n <= 50 else min(args.repeats, 3 if n <= 100 else 1)
                 timed["naive"] = (lambda p=problem: solve_fields_naive(p), naive_repeats)
                 timed["naive plan"] = (lambda s=snapshot: naive.plan(s), naive_repeats)
+                if kernels.ENABLED:
+                    timed["numpy naive"] = (
+                        lambda p=problem: _with_numpy_kernels(solve_fields_naive, p),
+                        naive_repeats,
+                    )
             times = interleaved_best_ms(timed, args.clock)
             plan_ms, block_ms = times["plan"], times["block"]
+            if "numpy naive" in times:
+                numpy_naive.append((n, times["numpy naive"], plan_ms, block_ms))
             cells += [f"{plan_ms:>9.2f}", f"{block_ms:>9.2f}"]
             if n <= args.naive_max:
                 naive_ms, naive_plan_ms = times["naive"], times["naive plan"]
@@ -415,6 +435,16 @@ def _run(args: Args) -> None:
             f"naive solve skipped above {args.naive_max} robots (O(n m^3): it would take too long)"
         )
     print("naive skipped for the approximation-only sizes: the exact solve is not run there")
+    if numpy_naive:
+        print(
+            "naive solve with numpy kernels (the naive solve of spec §4), timed in the rounds "
+            "above, against the compiled plan and block solve:"
+        )
+        for n, ms, plan_ms, block_ms in numpy_naive:
+            print(
+                f"  at {n} robots: {ms:.1f} ms, {ms / plan_ms:.1f}x the plan, "
+                f"{ms / block_ms:.1f}x the block solve"
+            )
     print(
         f"speed reference after the table: {reference_product_ms(args.clock):.2f} ms "
         f"(before: {reference_before:.2f} ms)"

@@ -46,6 +46,21 @@ def test_tiny_run_prints_every_column(capsys: pytest.CaptureFixture[str]) -> Non
         highest = (naive_plan + 0.05) / max(plan - 0.05, 1e-9) + 0.05
         assert lowest <= ratio <= highest
     assert rows[12][2:9] == ["-", "-", "skipped", "-", "-", "-", "-"]
+    # With compiled kernels, the naive solve of spec §4 (numpy kernels) is timed beside them.
+    numpy_naive = re.findall(
+        r"^  at (\d+) robots: ([\d.]+) ms, ([\d.]+)x the plan, ([\d.]+)x the block solve$",
+        out,
+        re.MULTILINE,
+    )
+    if kernels.ENABLED:
+        assert [int(row[0]) for row in numpy_naive] == [2, 5]
+        for n, ms, ratio, _ in numpy_naive:
+            plan = float(rows[int(n)][2])
+            assert float(ms) > 0
+            assert (float(ms) - 0.05) / (plan + 0.005) - 0.05 <= float(ratio)
+            assert float(ratio) <= (float(ms) + 0.05) / max(plan - 0.005, 1e-9) + 0.05
+    else:
+        assert numpy_naive == []
     assert float(rows[12][-1]) > 0
     # The error report pools one layout of each error seed: up to 24 fields (7 nearest exactly,
     # the 4 nearest the goal each on its own: close to exact, not equal).
