@@ -306,12 +306,8 @@ def goal_against_body(problem: FieldProblem, batch: FieldBatch) -> np.ndarray:
 
 def _with_numpy_kernels(function: Callable[..., Any], *args: Any) -> Any:
     """``function(*args)`` with the numpy forms of the influence kernels."""
-    enabled = kernels.ENABLED
-    kernels.ENABLED = False
-    try:
+    with kernels.selected(False):
         return function(*args)
-    finally:
-        kernels.ENABLED = enabled
 
 
 def _thread_note() -> str:
@@ -334,12 +330,8 @@ def _kernel_note(requested: bool) -> str:
 
 def main(argv: list[str] | None = None) -> None:
     args = parse_args(argv)
-    enabled = kernels.ENABLED
-    kernels.ENABLED = enabled and args.compiled_kernels
-    try:
+    with kernels.selected(kernels.ENABLED and args.compiled_kernels):
         _run(args)
-    finally:
-        kernels.ENABLED = enabled
 
 
 def _run(args: Args) -> None:

@@ -19,20 +19,22 @@ with the numpy forms to a few rounding units (the tests hold them to 1e-13 of th
 largest entry). Everything is computed in float64 and stored in the dtype of ``out``. Points
 on a panel (``η = 0`` between its ends) get the outside limit ``β = +π``, as in numpy.
 
-numba compiles them on first use (about 1 s, cached on disk afterwards);
+numba compiles them on first use (a few seconds, cached on disk afterwards);
 :class:`~panelnav.planners.multi.PanelMethodPlanner` calls :func:`warm_up` when it is built,
 so that no planning cycle is timed with it. :data:`ENABLED` says whether callers use these
 kernels; it is True when numba imports and the environment variable
 ``PANELNAV_NUMPY_KERNELS`` is unset or ``0``. Setting it to ``1`` (or assigning
-``kernels.ENABLED = False``) selects the numpy forms, for comparison.
+``kernels.ENABLED = False``, or within a block ``with kernels.selected(False):``) selects
+the numpy forms, for comparison.
 """
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import math
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 
 import numpy as np
 
@@ -118,6 +120,24 @@ def _far_log_ratio_angle(
     return log_ratio, beta, far
 
 
+def _copy_sources(
+    ax: np.ndarray,
+    ay: np.ndarray,
+    tx: np.ndarray,
+    ty: np.ndarray,
+    length: np.ndarray,
+    sources: np.ndarray,
+) -> None:
+    """The (S,) source components, of any strides, into the rows of a (5, S) array, so that
+    the loops over them run on contiguous memory."""
+    for j in range(sources.shape[1]):
+        sources[0, j] = ax[j]
+        sources[1, j] = ay[j]
+        sources[2, j] = tx[j]
+        sources[3, j] = ty[j]
+        sources[4, j] = length[j]
+
+
 def _influence_batch(
     px: np.ndarray,
     py: np.ndarray,
@@ -141,24 +161,12 @@ def _influence_batch(
     inv_4pi = 1.0 / (4.0 * math.pi)
     inv_2pi = 1.0 / (2.0 * math.pi)
     count = out.shape[2]
-    sx, sy, stx, sty, sl = (
-        np.empty(count),
-        np.empty(count),
-        np.empty(count),
-        np.empty(count),
-        np.empty(count),
-    )
+    sources = np.empty((5, count))
+    sx, sy, stx, sty, sl = sources[0], sources[1], sources[2], sources[3], sources[4]
     row = np.empty(count)
     far = np.empty(count, dtype=np.bool_)
     for b in range(out.shape[0]):
-        for j in range(count):
-            sx[j], sy[j], stx[j], sty[j], sl[j] = (
-                ax[b, j],
-                ay[b, j],
-                tx[b, j],
-                ty[b, j],
-                length[b, j],
-            )
+        _copy_sources(ax[b], ay[b], tx[b], ty[b], length[b], sources)
         for i in range(out.shape[1]):
             pxi, pyi, nxi, nyi = px[b, i], py[b, i], nx[b, i], ny[b, i]
             for j in range(count):
@@ -193,15 +201,9 @@ def _log_ratio_angle_rows(
     """``ln(r1/r2)`` and ``β`` of every panel (m,) at every point (n,), into (n, m) arrays, in
     the two passes of :func:`_influence_batch`."""
     count = log_ratio.shape[1]
-    sx, sy, stx, sty, sl = (
-        np.empty(count),
-        np.empty(count),
-        np.empty(count),
-        np.empty(count),
-        np.empty(count),
-    )
-    for j in range(count):
-        sx[j], sy[j], stx[j], sty[j], sl[j] = ax[j], ay[j], tx[j], ty[j], length[j]
+    sources = np.empty((5, count))
+    sx, sy, stx, sty, sl = sources[0], sources[1], sources[2], sources[3], sources[4]
+    _copy_sources(ax, ay, tx, ty, length, sources)
     row_log, row_beta = np.empty(count), np.empty(count)
     far = np.empty(count, dtype=np.bool_)
     for i in range(log_ratio.shape[0]):
@@ -225,6 +227,7 @@ if AVAILABLE:
     _odd_series = numba.njit(inline="always", **_OPTIONS)(_odd_series)
     _log_ratio_angle = numba.njit(inline="always", **_OPTIONS)(_log_ratio_angle)
     _far_log_ratio_angle = numba.njit(inline="always", **_OPTIONS)(_far_log_ratio_angle)
+    _copy_sources = numba.njit(inline="always", **_OPTIONS)(_copy_sources)
 
 
 @functools.cache
@@ -370,9 +373,23 @@ def angle32(y: np.ndarray, x: np.ndarray, out: np.ndarray | None = None) -> np.n
     return np.arctan2(y, x, out=out) if out is not None else np.arctan2(y, x)
 
 
+@contextlib.contextmanager
+def selected(enabled: bool) -> Iterator[None]:
+    """Within the block, :mod:`panelnav.planners` uses the compiled kernels (``True``; only
+    where numba is installed) or the numpy forms (``False``); the choice before is restored
+    after, also on an exception. Process-wide, like :data:`ENABLED`."""
+    global ENABLED
+    saved = ENABLED
+    ENABLED = bool(enabled) and AVAILABLE
+    try:
+        yield
+    finally:
+        ENABLED = saved
+
+
 def warm_up() -> None:
     """Compile the kernels now (or load them from numba's cache), so that the first planning
-    cycle is not timed with it: about 1 s once per machine, then a fraction of a second per
+    cycle is not timed with it: a few seconds once per machine, then a fraction of a second per
     process. Does nothing when the kernels are disabled or already loaded."""
     if ENABLED:
         _loops()

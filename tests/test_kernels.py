@@ -26,12 +26,8 @@ pytestmark = pytest.mark.skipif(not kernels.AVAILABLE, reason="numba is not inst
 
 
 def _with_kernels(enabled: bool, function, *args):
-    saved = kernels.ENABLED
-    kernels.ENABLED = enabled
-    try:
+    with kernels.selected(enabled):
         return function(*args)
-    finally:
-        kernels.ENABLED = saved
 
 
 def _random_panels(rng: np.random.Generator, count: int, spread: float) -> tuple[np.ndarray, ...]:
@@ -249,3 +245,11 @@ def test_single_precision_angle_special_values() -> None:
     assert result is out
     np.testing.assert_array_equal(out, expected)
     np.testing.assert_array_equal(_with_kernels(False, kernels.angle32, y, x), expected)
+
+
+def test_kernel_choice_is_restored_after_the_block() -> None:
+    before = kernels.ENABLED
+    with pytest.raises(RuntimeError), kernels.selected(not before):
+        assert kernels.ENABLED == (not before)
+        raise RuntimeError("inside the block")
+    assert kernels.ENABLED == before
