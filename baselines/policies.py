@@ -107,6 +107,12 @@ register_policy(
     "panelnav.planners.multi",
 )
 register_policy(
+    "panel-local",
+    _panel("robust", "panel-local", solver="local"),
+    "panel method, robust mode, neighbour + far-field approximation (for hundreds of robots)",
+    "panelnav.planners.multi",
+)
+register_policy(
     "orca",
     _planner("panelnav.planners.orca", "OrcaPlanner", "orca"),
     "optimal reciprocal collision avoidance (pyrvo)",

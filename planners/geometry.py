@@ -1203,6 +1203,61 @@ def region_gaps(
     return gap, away
 
 
+def near_region_gaps(
+    positions: np.ndarray, regions: Sequence[np.ndarray], reach: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The (point, region) pairs closer than ``reach``, with :func:`region_gaps`' distance and
+    direction for each; only the pairs whose bounding boxes come that close are measured, so
+    the cost grows with the number of close pairs.
+
+    Args:
+        positions: (c, 2) points, metres.
+        regions: R CCW polygons, metres.
+        reach: distance from a region's boundary within which a point is paired, metres.
+
+    Returns:
+        ``(point (P,), region (P,), gap (P,), away (P, 2))``: indices of the pairs (by point,
+        then region), the distance from the point to the region's boundary (0 inside it) and
+        the unit vector from the nearest boundary point to the point (0 inside it).
+    """
+    empty = np.zeros(0, dtype=int)
+    if not regions or len(positions) == 0:
+        return empty, empty, np.zeros(0), np.zeros((0, 2))
+    boxes = bounding_boxes(regions)
+    grown = np.concatenate([boxes[:, :2] - reach, boxes[:, 2:] + reach], axis=1)
+    point, region = _points_in_boxes(positions, grown)
+    if len(point) == 0:
+        return empty, empty, np.zeros(0), np.zeros((0, 2))
+    starts, ends, _ = _stack_polygons(regions)
+    counts = np.array([len(r) for r in regions])
+    offsets = np.cumsum(counts) - counts
+    # One row per (pair, edge of its region).
+    sizes = counts[region]
+    pair = np.repeat(np.arange(len(point)), sizes)
+    edge = (
+        offsets[region][pair]
+        + np.arange(int(sizes.sum()))
+        - np.repeat(np.cumsum(sizes) - sizes, sizes)
+    )
+    distance, closest = closest_points_on_segments(positions[point][pair], starts[edge], ends[edge])
+    first = np.cumsum(sizes) - sizes
+    gap = np.minimum.reduceat(distance, first)
+    # The first edge of each pair at its minimum distance gives the nearest boundary point.
+    at_min = np.flatnonzero(distance == gap[pair])
+    nearest = at_min[np.r_[True, pair[at_min][1:] != pair[at_min][:-1]]]
+    offset = positions[point] - closest[nearest]
+    away = offset / np.maximum(gap, 1e-300)[:, None]
+    inside = containing_bodies(positions, regions)
+    if len(inside):
+        key = point * len(regions) + region
+        hit = np.isin(key, inside[:, 0] * len(regions) + inside[:, 1])
+        gap[hit] = 0.0
+        away[hit] = 0.0
+    keep = gap < reach
+    order = np.lexsort((region[keep], point[keep]))
+    return point[keep][order], region[keep][order], gap[keep][order], away[keep][order]
+
+
 def concatenate_panels(parts: Sequence[PanelArrays]) -> PanelArrays:
     """Panels of several sets, in order."""
     if not parts:

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -47,6 +48,7 @@ from panelnav.planners.geometry import (
     float_array,
     grow_close_bodies,
     inflate_polygons,
+    near_region_gaps,
     nearest_points_on_panels,
     normalise_polygons,
     polygon_pair_distances,
@@ -98,6 +100,8 @@ class PanelPlanResult(PlanResult):
       straight to the goal because the way is physically clear;
     - ``wall_slide``: its field points mostly into an arena wall, so it slides along the wall
       (see :attr:`PanelConfig.wall_slide_fraction`);
+    - ``body_limited``: its approach to a body that stands still was slowed next to it (see
+      :attr:`PanelConfig.body_approach_taper_m`);
     - ``wall_image_weight``: the weight, in [0, 1], of the fields solved with the nearby arena
       walls as mirrors in the velocity it follows (see :attr:`PanelConfig.wall_image_range_m`).
     """
@@ -367,6 +371,114 @@ def wall_limited_velocities(
         towards = sign * out[:, axis]
         out[:, axis] = np.where(towards > allowed, sign * allowed, out[:, axis])
     return out
+
+
+_APPROACH_PASSES = 3
+"""Passes over the (robot, body) pairs of the approach limit to still bodies."""
+
+
+def body_approach_limited_velocities(
+    velocities: np.ndarray,
+    positions: np.ndarray,
+    bodies: list[np.ndarray],
+    max_speeds: np.ndarray,
+    taper_m: float,
+    dt: float,
+    keep_direction: bool = False,
+) -> np.ndarray:
+    """Velocities whose approach to bodies that stand still is limited near each of them.
+
+    Within ``taper_m`` of a body (robot centre to its inflated polygon) the speed towards it
+    is at most ``max_speed * gap / max(taper_m, max_speed * dt)``: the gap shrinks by at most
+    that fraction of itself per control period, so no step crosses into the body, and the
+    motion along it is kept. A robot near several bodies meets every limit (the excess
+    towards each is removed in turn, a few passes over; what still exceeds a limit is scaled
+    down). Robots inside a body are left unchanged. With ``keep_direction`` every velocity
+    is only scaled down, by the largest factor that meets its limits: the limit on a motion
+    that cannot turn (a unicycle's, along its heading).
+
+    Args:
+        velocities: (c, 2) planned velocities, world frame, m/s.
+        positions: (c, 2) robot centres, metres.
+        bodies: CCW polygons (inflated bodies), metres.
+        max_speeds: (c,) speed limits, m/s.
+        taper_m: distance within which the approach is limited, metres (> 0).
+        dt: control period, seconds.
+        keep_direction: scale the velocities instead of removing their excess towards bodies.
+
+    Returns:
+        (c, 2) limited velocities.
+    """
+    out = np.array(velocities, dtype=float)
+    point, _, gap, away = near_region_gaps(positions, bodies, taper_m)
+    inside = gap == 0.0
+    point, gap, away = point[~inside], gap[~inside], away[~inside]
+    if len(point) == 0:
+        return out
+    v_max = max_speeds[point]
+    allowed = v_max * gap / np.maximum(taper_m, v_max * dt)
+    if keep_direction:
+        return _scaled_to_limits(out, point, away, allowed)
+    # Pairs come by robot: each pass limits every robot by each of its bodies in turn.
+    rank = np.arange(len(point)) - np.searchsorted(point, point)
+    for _ in range(_APPROACH_PASSES):
+        for round_ in range(int(rank.max()) + 1):
+            pairs = np.flatnonzero(rank == round_)
+            rows = point[pairs]
+            towards = -np.einsum("ij,ij->i", out[rows], away[pairs])
+            excess = np.maximum(towards - allowed[pairs], 0.0)
+            out[rows] += excess[:, None] * away[pairs]
+    return _scaled_to_limits(out, point, away, allowed)
+
+
+def _scaled_to_limits(
+    velocities: np.ndarray, point: np.ndarray, away: np.ndarray, allowed: np.ndarray
+) -> np.ndarray:
+    """``velocities`` (c, 2) scaled down where a pair ``(point, away, allowed)`` says a robot
+    moves towards a body faster than allowed, by the largest factor that meets all its pairs
+    (in place)."""
+    towards = -np.einsum("ij,ij->i", velocities[point], away)
+    over = towards > allowed * (1.0 + 1e-9)
+    if np.any(over):
+        factor = np.ones(len(velocities))
+        np.minimum.at(factor, point[over], allowed[over] / towards[over])
+        velocities *= factor[:, None]
+    return velocities
+
+
+def _rows_body_limited(
+    velocities: np.ndarray,
+    rows: np.ndarray,
+    positions: np.ndarray,
+    bodies: list[np.ndarray],
+    max_speeds: np.ndarray,
+    taper_m: float,
+    dt: float,
+    keep_direction: bool = False,
+) -> np.ndarray:
+    """(n, 2) ``velocities`` with rows ``rows`` through
+    :func:`body_approach_limited_velocities`; the other rows unchanged."""
+    out = np.array(velocities, dtype=float)
+    out[rows] = body_approach_limited_velocities(
+        out[rows], positions, bodies, max_speeds, taper_m, dt, keep_direction
+    )
+    return out
+
+
+def _motion_limit(
+    *limits: Callable[[np.ndarray], np.ndarray] | None,
+) -> Callable[[np.ndarray], np.ndarray] | None:
+    """The limits (functions of (n, 2) world-frame velocities) applied in turn, or None."""
+    active = [limit for limit in limits if limit is not None]
+    if not active:
+        return None
+
+    def limit(velocities: np.ndarray) -> np.ndarray:
+        for each in active:
+            velocities = each(velocities)
+        return velocities
+
+    return limit
 
 
 def approach_limited_velocities(
@@ -692,9 +804,26 @@ class PanelMethodPlanner:
                     v_max[others],
                     cfg.mover_taper_m,
                 )
-        motion_limit = None
+        body_limited = np.zeros(n, dtype=bool)
+        body_limit = None
+        following = normal & ~held
+        if cfg.body_approach_taper_m > 0 and np.any(following):
+            rows = np.flatnonzero(following)
+            body_limit = functools.partial(
+                _rows_body_limited,
+                rows=rows,
+                positions=snap.positions[rows],
+                bodies=self._still_bodies(snap, velocities, following),
+                max_speeds=v_max[rows],
+                taper_m=cfg.body_approach_taper_m,
+                dt=snap.dt,
+            )
+            limited = body_limit(velocities)
+            body_limited = np.any(limited != velocities, axis=1)
+            velocities = limited
+        wall_limit = None
         if snap.arena is not None:
-            motion_limit = functools.partial(
+            wall_limit = functools.partial(
                 wall_limited_velocities,
                 positions=snap.positions,
                 radii=snap.circumradii,
@@ -703,7 +832,13 @@ class PanelMethodPlanner:
                 buffer_m=cfg.wall_buffer_m,
                 taper_m=cfg.wall_taper_m,
             )
-            velocities = motion_limit(velocities)
+            velocities = wall_limit(velocities)
+        # A unicycle moves along its heading: its motion can only be scaled to meet the body
+        # limit (the wall limit acts per axis, so it serves both).
+        heading_limit = None
+        if body_limit is not None:
+            heading_limit = functools.partial(body_limit, keep_direction=True)
+        motion_limit = _motion_limit(heading_limit, wall_limit)
         velocities[~snap.active] = 0.0
         diagnostics = {
             "a_max": a_max,
@@ -724,6 +859,7 @@ class PanelMethodPlanner:
             "straight": straight,
             "final_approach": final,
             "wall_slide": wall_slide & ~held & ~dodged,
+            "body_limited": body_limited,
             "wall_image_weight": image_weight,
         }
         return PanelPlanResult(
@@ -1092,6 +1228,24 @@ class PanelMethodPlanner:
             clear = segments_clear_of_bodies(positions[pick], ends, bodies, robot_body[rows[pick]])
             directions[pick[clear]] = candidates[best[pick[clear]]]
         return directions
+
+    def _still_bodies(
+        self, snap: _Snapshot, velocities: np.ndarray, following: np.ndarray
+    ) -> list[np.ndarray]:
+        """The inflated bodies of this cycle's fields that stand still this cycle: the static
+        obstacles', the moving obstacles' that are not travelling, and those of robots that
+        are parked or do not move (velocity 0), other than the ``following`` robots (CCW,
+        metres). The approach to them is limited (``body_approach_taper_m``,
+        :func:`body_approach_limited_velocities`)."""
+        bodies, body_robot = self._last_build[:2]
+        still_robot = snap.arrived | (snap.active & ~np.any(velocities != 0.0, axis=1))
+        still_robot &= ~following
+        keep = np.zeros(len(bodies), dtype=bool)
+        keep[: snap.n_static] = True
+        keep[snap.n_static : len(snap.obstacles)] = ~snap.movers_travelling
+        robot_bodies = body_robot >= 0
+        keep[robot_bodies] = still_robot[body_robot[robot_bodies]]
+        return [bodies[b] for b in np.flatnonzero(keep)]
 
     def _mover_regions(self, snap: _Snapshot) -> list[np.ndarray]:
         """The moving obstacles' bodies of this cycle's fields: the regions they sweep over the

@@ -53,6 +53,7 @@ _MODE_DEFAULTS: dict[str, dict[str, Any]] = {
         "wall_slide_fraction": 0.5,
         "straight_when_field_fails": True,
         "final_approach_m": 1.0,
+        "body_approach_taper_m": 0.05,
     },
     "paper": {
         "inflation": "half_largest_dimension",
@@ -73,6 +74,7 @@ _MODE_DEFAULTS: dict[str, dict[str, Any]] = {
         "wall_slide_fraction": 0.0,
         "straight_when_field_fails": False,
         "final_approach_m": 0.0,
+        "body_approach_taper_m": 0.0,
     },
 }
 
@@ -169,6 +171,14 @@ class PanelConfig:
     inflated swept region moves towards it no faster than ``v_max * gap / mover_taper_m``,
     metres (see :func:`approach_limited_velocities`); one that its current velocity takes in
     faster dodges. An obstacle standing still is a body of every field like the others."""
+    body_approach_taper_m: float | None = None
+    """A robot following its field closer than this to the inflated body of a static obstacle,
+    or of a robot standing still this cycle (parked, or held), moves towards it no faster than
+    ``v_max * gap / max(taper, v_max * dt)``, ``gap`` being the distance from its centre to the
+    body, so that no step crosses into it, metres (robust 0.05; paper 0: off). The field's
+    normal velocity vanishes at each panel's control point only: along a long panel beside
+    another body (a slot between an obstacle and a robot), the flow between control points
+    can lead into the panel's body."""
     walls_limit_u_max: bool | None = None
     """The symmetry step and the ``u_max`` normalisation see each field as the arena walls let
     the robot follow it (a full-speed step along the field, wall-limited, scaled back to
@@ -259,6 +269,7 @@ class PanelConfig:
             "final_approach_margin_m",
             "wall_image_range_m",
             "wall_image_full_m",
+            "body_approach_taper_m",
         ):
             check_non_negative(getattr(self, name), name)
         for name in ("low_speed_hold_fraction", "escape_speed_fraction", "wall_slide_fraction"):

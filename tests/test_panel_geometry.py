@@ -14,12 +14,14 @@ from panelnav.planners.geometry import (
     grow_close_bodies,
     inflate_polygon,
     inflate_polygons,
+    near_region_gaps,
     normalise_polygon,
     normalise_polygons,
     overlapping_box_pairs,
     points_in_polygon,
     polygon_pair_distances,
     polygon_panels,
+    region_gaps,
     segment_body_distances,
     segments_clear_of_bodies,
     signed_area,
@@ -425,3 +427,40 @@ def test_containing_bodies_with_many_bodies_matches_the_dense_box_test(
         geometry._DENSE_BOX_TEST_PAIRS = limit
     assert len(found) > minimum
     np.testing.assert_array_equal(found, dense)
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    reach=st.sampled_from([0.01, 0.05, 0.3]),
+    crowded=st.booleans(),
+)
+def test_near_region_gaps_are_the_close_pairs_of_region_gaps(
+    seed: int, reach: float, crowded: bool
+) -> None:
+    # The box-filtered pairs are exactly the dense measure's pairs closer than ``reach``, with
+    # the same distances and directions (inside: 0 and 0); crowded bodies overlap each other.
+    rng = np.random.default_rng(seed)
+    side = 2.0 if crowded else 8.0
+    regions = []
+    for centre in rng.uniform(-side, side, (40, 2)):
+        angles = np.sort(rng.uniform(0.0, 2.0 * math.pi, rng.integers(3, 8)))
+        radius = rng.uniform(0.1, 0.6)
+        polygon = centre + radius * np.stack([np.cos(angles), np.sin(angles)], axis=1)
+        if abs(signed_area(polygon)) > 1e-3:
+            regions.append(normalise_polygon(polygon))
+    points = rng.uniform(-side - 0.5, side + 0.5, (500, 2))
+    point, region, gap, away = near_region_gaps(points, regions, reach)
+    dense_gap, dense_away = region_gaps(points, regions)
+    rows, cols = np.nonzero(dense_gap < reach)
+    np.testing.assert_array_equal(point, rows)
+    np.testing.assert_array_equal(region, cols)
+    np.testing.assert_allclose(gap, dense_gap[rows, cols], rtol=0.0, atol=1e-12)
+    np.testing.assert_allclose(away, dense_away[rows, cols], rtol=0.0, atol=1e-9)
+    assert len(point) > 0
+
+
+def test_near_region_gaps_without_regions_or_points() -> None:
+    for points, regions in ((np.zeros((0, 2)), [square(0, 0, 1)]), (np.zeros((3, 2)), [])):
+        point, region, gap, away = near_region_gaps(points, regions, 0.1)
+        assert point.shape == region.shape == gap.shape == (0,) and away.shape == (0, 2)

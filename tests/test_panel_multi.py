@@ -687,7 +687,13 @@ def test_arena_walls_limit_the_approach_instead_of_enclosing_the_field() -> None
     np.testing.assert_allclose(
         limited.motion_limit(np.array([[0.2, 0.1]])), [[allowed, 0.1]], rtol=0, atol=1e-12
     )
-    assert free.motion_limit is None  # no arena, no limit
+    # No arena, no wall limit: far from every body the motion is free.
+    motion = np.array([[0.2, 0.1]])
+    np.testing.assert_array_equal(free.motion_limit(motion), motion)
+    assert (
+        PanelMethodPlanner(PanelConfig.robust(body_approach_taper_m=0.0)).plan(base).motion_limit
+        is None
+    )
 
 
 def _cornered(static: list[np.ndarray]) -> WorldSnapshot:
@@ -1043,3 +1049,110 @@ def test_a_planner_sees_static_obstacles_change_between_cycles() -> None:
     fresh = PanelMethodPlanner(PanelConfig.robust()).plan(first).velocities
     np.testing.assert_array_equal(planner.plan(first).velocities, fresh)
     assert not np.allclose(fresh, before)
+
+
+def test_approach_to_still_bodies_is_limited_so_that_no_step_crosses_into_one() -> None:
+    from panelnav.planners.multi import body_approach_limited_velocities
+
+    wall = box(-1.0, -1.0, 1.0, 0.0)  # an inflated body, top face y = 0
+    positions = np.array([[0.0, 0.02], [0.0, 0.04], [0.0, 0.2], [0.0, -0.5], [0.3, 0.01]])
+    velocities = np.array([[0.1, -0.2], [0.0, -0.2], [0.0, -0.2], [0.0, 0.2], [0.0, 0.1]])
+    v_max = np.full(5, 0.2)
+    out = body_approach_limited_velocities(velocities, positions, [wall], v_max, 0.05, 0.1)
+    # 2 cm from it: 0.2 * 0.02 / 0.05 towards it, the part along it kept; 4 cm: 0.16; beyond
+    # the taper, inside it (the escape's business) or moving away: unchanged.
+    np.testing.assert_allclose(out[0], [0.1, -0.08])
+    np.testing.assert_allclose(out[1], [0.0, -0.16])
+    np.testing.assert_allclose(out[2:], velocities[2:])
+    # A fast robot (v_max dt above the taper) closes at most the gap in one step.
+    fast = body_approach_limited_velocities(
+        np.array([[0.0, -1.0]]), np.array([[0.0, 0.03]]), [wall], np.ones(1), 0.05, 0.1
+    )
+    np.testing.assert_allclose(fast, [[0.0, -0.3]])
+    # Stepping a robot that drives into the face: the gap shrinks but stays open.
+    point = np.array([[0.0, 0.049]])
+    for _ in range(200):
+        step = body_approach_limited_velocities(
+            np.array([[0.05, -0.3]]), point, [wall], np.full(1, 0.3), 0.05, 0.1
+        )
+        point = point + 0.1 * step
+    assert 0.0 < point[0, 1] < 1e-6
+
+
+def test_approach_limits_of_several_bodies_hold_together() -> None:
+    from panelnav.planners.geometry import near_region_gaps
+    from panelnav.planners.multi import body_approach_limited_velocities
+
+    # A wedge of two bodies: removing the excess towards one leads towards the other.
+    rng = np.random.default_rng(3)
+    bodies = [box(-1.0, -1.0, 1.0, 0.0), np.array([[0.2, 0.0], [1.0, 0.0], [1.0, 0.8]])]
+    positions = np.column_stack([rng.uniform(0.2, 0.9, 400), rng.uniform(0.001, 0.04, 400)])
+    velocities = rng.normal(0.0, 0.3, (400, 2))
+    v_max = np.full(400, 0.3)
+    out = body_approach_limited_velocities(velocities, positions, bodies, v_max, 0.05, 0.1)
+    point, _, gap, away = near_region_gaps(positions, bodies, 0.05)
+    outside = gap > 0
+    towards = -np.einsum("ij,ij->i", out[point], away)
+    allowed = v_max[point] * gap / 0.05
+    assert np.all(towards[outside] <= allowed[outside] * (1 + 1e-9) + 1e-15)
+    assert np.sum(np.any(out != velocities, axis=1)) > 50  # the limits did act
+    # Robots never speed up.
+    assert np.all(np.hypot(*out.T) <= np.hypot(*velocities.T) + 1e-12)
+
+
+def test_robust_plans_respect_the_approach_limit_next_to_obstacles() -> None:
+    # Robots placed just outside the boxes' inflated bodies (where the flow between control
+    # points of a long panel can lead into the body): every robot that follows its field
+    # keeps to the limit, and those it slowed are marked; paper mode does not limit.
+    from panelnav.baselines.bench_planner import random_layout
+    from panelnav.planners.geometry import inflate_polygons, near_region_gaps
+
+    limited = 0
+    for seed in range(60):
+        rng = np.random.default_rng(seed)
+        base = random_layout(12, rng)
+        bodies = inflate_polygons(list(base.static_polygons), 0.5 * math.hypot(*SIZE))
+        positions = base.positions.copy()
+        for i in range(6):
+            body = bodies[rng.integers(len(bodies))]
+            k = rng.integers(len(body))
+            edge = body[(k + 1) % len(body)] - body[k]
+            outward = np.array([edge[1], -edge[0]]) / np.hypot(*edge)
+            positions[i] = body[k] + rng.uniform() * edge + rng.uniform(0.002, 0.05) * outward
+        snapshot = make_snapshot(positions, base.goals, base.headings, base.static_polygons)
+        snapshot = WorldSnapshot(**{**snapshot.__dict__, "max_speeds": np.full(12, 0.3)})
+        plan = PanelMethodPlanner(PanelConfig.robust()).plan(snapshot)
+        d = plan.diagnostics
+        following = ~(d["held"] | d["snapped"] | d["escaped_inside"] | d["escaped_stagnation"])
+        following &= ~(d["dodged"] | d["straight"] | d["final_approach"])
+        rows = np.flatnonzero(following)
+        point, _, gap, away = near_region_gaps(positions[rows], bodies, 0.05)
+        towards = -np.einsum("ij,ij->i", plan.velocities[rows[point]], away)
+        assert np.all(towards <= 0.3 * gap / 0.05 * (1 + 1e-9) + 1e-15)
+        assert not np.any(d["body_limited"] & ~following)
+        limited += int(d["body_limited"].sum())
+        paper = PanelMethodPlanner(PanelConfig.paper()).plan(snapshot)
+        assert not np.any(paper.diagnostics["body_limited"])
+    assert limited > 0
+
+
+def test_a_motion_along_a_heading_is_scaled_to_the_body_limit() -> None:
+    # A unicycle cannot turn its motion aside: its motion towards a still body is slowed as a
+    # whole, by the largest factor that meets the limit, and the plan hands that limit on.
+    from panelnav.planners.multi import body_approach_limited_velocities
+
+    wall = box(-1.0, -1.0, 1.0, 0.0)
+    motion = np.array([[0.2, -0.2]])
+    scaled = body_approach_limited_velocities(
+        motion, np.array([[0.0, 0.02]]), [wall], np.full(1, 0.2), 0.05, 0.1, keep_direction=True
+    )
+    np.testing.assert_allclose(scaled, [[0.08, -0.08]])
+    # In a plan: a robot following its field 2 cm above the box's inflated body; the plan's
+    # motion limit slows a motion straight down onto the box the same way.
+    radius = 0.5 * np.hypot(*SIZE)
+    snapshot = make_snapshot([(0.5, radius + 0.02)], [(-1.5, 0.3)], static=[wall], max_speed=0.2)
+    plan = PanelMethodPlanner().plan(snapshot)
+    assert not (plan.held[0] or plan.escaped_inside[0] or plan.snapped[0])
+    limited = plan.motion_limit(np.array([[0.0, -0.2]]))
+    np.testing.assert_allclose(limited, [[0.0, -0.2 * 0.02 / 0.05]], rtol=1e-9)
+    assert plan.velocities[0, 1] >= -0.2 * 0.02 / 0.05 - 1e-12
