@@ -1228,9 +1228,13 @@ def near_region_gaps(
     point, region = _points_in_boxes(positions, grown)
     if len(point) == 0:
         return empty, empty, np.zeros(0), np.zeros((0, 2))
-    starts, ends, _ = _stack_polygons(regions)
-    counts = np.array([len(r) for r in regions])
+    # Only the regions some point comes near are stacked (``local``: index among them).
+    near, local_region = np.unique(region, return_inverse=True)
+    starts, ends, _ = _stack_polygons([regions[r] for r in near])
+    counts = np.array([len(regions[r]) for r in near])
     offsets = np.cumsum(counts) - counts
+    region_index = region
+    region = local_region
     # One row per (pair, edge of its region).
     sizes = counts[region]
     pair = np.repeat(np.arange(len(point)), sizes)
@@ -1247,15 +1251,13 @@ def near_region_gaps(
     nearest = at_min[np.r_[True, pair[at_min][1:] != pair[at_min][:-1]]]
     offset = positions[point] - closest[nearest]
     away = offset / np.maximum(gap, 1e-300)[:, None]
-    inside = containing_bodies(positions, regions)
-    if len(inside):
-        key = point * len(regions) + region
-        hit = np.isin(key, inside[:, 0] * len(regions) + inside[:, 1])
-        gap[hit] = 0.0
-        away[hit] = 0.0
+    inside = _points_in_listed_polygons(positions[point], region, starts, ends, counts, offsets)
+    gap[inside] = 0.0
+    away[inside] = 0.0
     keep = gap < reach
-    order = np.lexsort((region[keep], point[keep]))
-    return point[keep][order], region[keep][order], gap[keep][order], away[keep][order]
+    point, region_index = point[keep], region_index[keep]
+    order = np.lexsort((region_index, point))
+    return point[order], region_index[order], gap[keep][order], away[keep][order]
 
 
 def concatenate_panels(parts: Sequence[PanelArrays]) -> PanelArrays:
