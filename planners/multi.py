@@ -446,25 +446,6 @@ def _scaled_to_limits(
     return velocities
 
 
-def _rows_body_limited(
-    velocities: np.ndarray,
-    rows: np.ndarray,
-    positions: np.ndarray,
-    bodies: list[np.ndarray],
-    max_speeds: np.ndarray,
-    taper_m: float,
-    dt: float,
-    keep_direction: bool = False,
-) -> np.ndarray:
-    """(n, 2) ``velocities`` with rows ``rows`` through
-    :func:`body_approach_limited_velocities`; the other rows unchanged."""
-    out = np.array(velocities, dtype=float)
-    out[rows] = body_approach_limited_velocities(
-        out[rows], positions, bodies, max_speeds, taper_m, dt, keep_direction
-    )
-    return out
-
-
 def _motion_limit(
     *limits: Callable[[np.ndarray], np.ndarray] | None,
 ) -> Callable[[np.ndarray], np.ndarray] | None:
@@ -809,15 +790,21 @@ class PanelMethodPlanner:
         following = normal & ~held
         if cfg.body_approach_taper_m > 0 and np.any(following):
             rows = np.flatnonzero(following)
-            body_limit = functools.partial(
-                _rows_body_limited,
-                rows=rows,
-                positions=snap.positions[rows],
-                bodies=self._still_bodies(snap, velocities, following),
-                max_speeds=v_max[rows],
-                taper_m=cfg.body_approach_taper_m,
-                dt=snap.dt,
-            )
+            still = self._still_bodies(snap, velocities, following)
+
+            def body_limit(motion: np.ndarray, keep_direction: bool = False) -> np.ndarray:
+                out = np.array(motion, dtype=float)
+                out[rows] = body_approach_limited_velocities(
+                    out[rows],
+                    snap.positions[rows],
+                    still,
+                    v_max[rows],
+                    cfg.body_approach_taper_m,
+                    snap.dt,
+                    keep_direction,
+                )
+                return out
+
             limited = body_limit(velocities)
             body_limited = np.any(limited != velocities, axis=1)
             velocities = limited
