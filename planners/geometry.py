@@ -1186,21 +1186,11 @@ def region_gaps(
         ``(gap (c, R), away (c, R, 2))``: the distance to each region's boundary (0 inside it)
         and the unit vector from its nearest boundary point to the point (0 inside it).
     """
-    gap = np.zeros((len(positions), len(regions)))
-    away = np.zeros((len(positions), len(regions), 2))
-    rows = np.arange(len(positions))
-    for index, region in enumerate(regions):
-        edges, closest = closest_points_on_segments(
-            positions[:, None, :], region[None], np.roll(region, -1, axis=0)[None]
-        )
-        nearest = np.argmin(edges, axis=1)
-        gap[:, index] = edges[rows, nearest]
-        offset = positions - closest[rows, nearest]
-        away[:, index] = offset / np.maximum(gap[:, index], 1e-300)[:, None]
-    inside = containing_bodies(positions, regions)
-    gap[inside[:, 0], inside[:, 1]] = 0.0
-    away[inside[:, 0], inside[:, 1]] = 0.0
-    return gap, away
+    c, r = len(positions), len(regions)
+    point = np.repeat(np.arange(c), r)
+    region = np.tile(np.arange(r), c)
+    gap, away = _pair_gaps(positions, regions, point, region)
+    return gap.reshape(c, r), away.reshape(c, r, 2)
 
 
 def near_region_gaps(
@@ -1228,36 +1218,39 @@ def near_region_gaps(
     point, region = _points_in_boxes(positions, grown)
     if len(point) == 0:
         return empty, empty, np.zeros(0), np.zeros((0, 2))
-    # Only the regions some point comes near are stacked (``local``: index among them).
-    near, local_region = np.unique(region, return_inverse=True)
+    gap, away = _pair_gaps(positions, regions, point, region)
+    keep = gap < reach
+    point, region, gap, away = point[keep], region[keep], gap[keep], away[keep]
+    order = np.lexsort((region, point))
+    return point[order], region[order], gap[order], away[order]
+
+
+def _pair_gaps(
+    positions: np.ndarray, regions: Sequence[np.ndarray], point: np.ndarray, region: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`region_gaps`' ``(gap (P,), away (P, 2))`` of the pairs ``(point, region)`` (P,)
+    alone; only the regions named are stacked."""
+    if len(point) == 0:
+        return np.zeros(0), np.zeros((0, 2))
+    near, region = np.unique(region, return_inverse=True)  # region: index among ``near``
     starts, ends, _ = _stack_polygons([regions[r] for r in near])
     counts = np.array([len(regions[r]) for r in near])
     offsets = np.cumsum(counts) - counts
-    region_index = region
-    region = local_region
     # One row per (pair, edge of its region).
     sizes = counts[region]
-    pair = np.repeat(np.arange(len(point)), sizes)
-    edge = (
-        offsets[region][pair]
-        + np.arange(int(sizes.sum()))
-        - np.repeat(np.cumsum(sizes) - sizes, sizes)
-    )
-    distance, closest = closest_points_on_segments(positions[point][pair], starts[edge], ends[edge])
     first = np.cumsum(sizes) - sizes
+    pair = np.repeat(np.arange(len(point)), sizes)
+    edge = offsets[region][pair] + np.arange(int(sizes.sum())) - np.repeat(first, sizes)
+    distance, closest = closest_points_on_segments(positions[point][pair], starts[edge], ends[edge])
     gap = np.minimum.reduceat(distance, first)
     # The first edge of each pair at its minimum distance gives the nearest boundary point.
     at_min = np.flatnonzero(distance == gap[pair])
     nearest = at_min[np.r_[True, pair[at_min][1:] != pair[at_min][:-1]]]
-    offset = positions[point] - closest[nearest]
-    away = offset / np.maximum(gap, 1e-300)[:, None]
+    away = (positions[point] - closest[nearest]) / np.maximum(gap, 1e-300)[:, None]
     inside = _points_in_listed_polygons(positions[point], region, starts, ends, counts, offsets)
     gap[inside] = 0.0
     away[inside] = 0.0
-    keep = gap < reach
-    point, region_index = point[keep], region_index[keep]
-    order = np.lexsort((region_index, point))
-    return point[order], region_index[order], gap[keep][order], away[keep][order]
+    return gap, away
 
 
 def concatenate_panels(parts: Sequence[PanelArrays]) -> PanelArrays:
